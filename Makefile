@@ -1,0 +1,56 @@
+# Every target installs what it needs into .venv/ on first use, so a fresh clone needs
+# nothing but `make test` or `make demo`.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+EXTRAS ?= dev,cpu
+SCALE  ?= cpu
+KITTI_RAW  ?=
+KITTI_ODOM ?=
+PYTEST_ARGS ?=
+
+.PHONY: install test test-fast demo bench bench-quick table1 table2 intrinsics-study loss-curves figures experiments clean
+
+$(STAMP): setup.cfg pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e ".[$(EXTRAS)]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+## The test command (CI runs exactly this).
+test: $(STAMP)
+	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+## Fast tests only (skips the slow end-to-end learning checks).
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow" $(PYTEST_ARGS)
+
+## The main command: synthetic data -> train (cpu preset) -> evaluate -> export -> infer -> report.
+demo: $(STAMP)
+	$(PY) experiments/demo.py --out runs/demo
+
+bench: $(STAMP)
+	$(PY) tools/bench.py --json results/bench.json
+
+bench-quick: $(STAMP)
+	$(PY) tools/bench.py --json results/bench_quick.json --quick
+
+table1: $(STAMP)
+	$(PY) experiments/table1.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW))
+
+table2: $(STAMP)
+	$(PY) experiments/table2.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW)) $(if $(KITTI_ODOM),--kitti-odom $(KITTI_ODOM))
+
+intrinsics-study: $(STAMP)
+	$(PY) experiments/intrinsics_study.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW))
+
+loss-curves: $(STAMP)
+	$(PY) experiments/loss_curves.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW))
+
+experiments: table1 table2 intrinsics-study loss-curves
+
+clean:
+	rm -rf runs results .pytest_cache

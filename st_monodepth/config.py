@@ -1,0 +1,249 @@
+"""One typed configuration for the whole pipeline.
+
+``Config`` is a tree of dataclasses (``data``, ``model``, ``loss``, ``train``). It is loaded
+from a preset in ``experiments/configs/`` or any YAML file, overridden from the command line
+with ``section.key=value`` strings, and written back to ``RUN/config.yaml`` so that a run can
+always be reproduced from its own folder. Every default lives here and nowhere else.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+import yaml
+
+PRESET_DIR = Path(__file__).resolve().parent.parent / "experiments" / "configs"
+
+
+@dataclass
+class DataConfig:
+    height: int = 256                 # working resolution, pixels
+    width: int = 512
+    # Temporal neighbours t' of each target frame t, as frame offsets within the drive.
+    src_offsets: tuple[int, ...] = (-1, 1)
+    # Colour augmentation (identical for every view of a sample).
+    augment_color: bool = True
+    augment_prob: float = 0.5
+    gamma_range: tuple[float, float] = (0.8, 1.2)
+    brightness_range: tuple[float, float] = (0.5, 2.0)
+    color_range: tuple[float, float] = (0.8, 1.2)
+    # Horizontal flip with stereo swap. Off by default: a flip maps x0 to W - x0, so with
+    # learned intrinsics half the batches would ask for a different principal point.
+    augment_flip: bool = False
+    num_parallel_calls: int = 2
+    shuffle_buffer: int = 512
+    cache: str = ""                   # "" = none, "memory", or a directory for a file cache
+    skip_unreadable: bool = False     # skip (and count) unreadable samples instead of failing
+
+
+@dataclass
+class ModelConfig:
+    arch: str = "combined"            # "combined" (shared encoder) or "separate" (pose CNN)
+    # Encoder widths per block (each block halves the resolution); the decoder mirrors them.
+    encoder_widths: tuple[int, ...] = (32, 64, 128, 256, 512, 512, 512)
+    encoder_kernels: tuple[int, ...] = (7, 5, 3, 3, 3, 3, 3)
+    width_multiplier: float = 1.0
+    num_blocks: int = 7               # use the first num_blocks entries of the lists above
+    num_scales: int = 4               # disparity outputs at 1, 1/2, 1/4, 1/8
+    max_disparity: float = 0.3        # sigmoid output scaled to this fraction of image width
+    fc_units: tuple[int, ...] = (512, 512)   # hidden widths of each of the three FC groups
+    pose_cnn_widths: tuple[int, ...] = (16, 32, 64, 128, 256, 256, 256)   # "separate" only
+    pose_cnn_kernels: tuple[int, ...] = (7, 5, 3, 3, 3, 3, 3)
+    rotation_scale: float = 0.01      # radians per unit of the rotation FC output
+    translation_scale: float = 0.1    # metres per unit of the translation FC output
+    # Intrinsics head: fx = softplus(a) * W, fy = softplus(b) * H, x0 = (0.5 + c) * W, ...
+    # The initial values are drawn uniformly from these ranges (fractions of W or H), as the
+    # paper initialises them randomly; seeded by train.seed.
+    init_fx_range: tuple[float, float] = (0.4, 0.9)
+    init_fy_range: tuple[float, float] = (1.2, 2.6)
+    init_x0_range: tuple[float, float] = (0.4, 0.6)
+    init_y0_range: tuple[float, float] = (0.4, 0.6)
+
+
+@dataclass
+class LossConfig:
+    alpha: float = 0.85               # SSIM vs L1 mix of the photometric term (eq. 4)
+    lambda_p: float = 1.0             # stereo photometric, both directions
+    lambda_te: float = 1.0            # temporal photometric
+    lambda_lr: float = 1.0            # left-right disparity consistency
+    lambda_r: float = 0.1             # edge-aware smoothness (divided by 2**scale)
+    num_scales: int = 4               # scales used by every term, the temporal one included
+    min_depth_m: float = 0.1          # projected depth clamp (numerical safety)
+    max_depth_m: float = 200.0
+    # Steps of stereo-only training before the temporal term switches on (0 = from the start)
+    # and the steps over which its weight then ramps linearly to lambda_te.
+    temporal_start_step: int = 0
+    temporal_ramp_steps: int = 0
+
+
+@dataclass
+class TrainConfig:
+    batch_size: int = 4               # global batch (split across replicas)
+    steps: int = 100_000
+    learning_rate: float = 1e-3       # paper: 1e-3, "gradually decreased"
+    lr_schedule: str = "exponential"  # "constant", "exponential" or "step"
+    lr_decay_rate: float = 0.5        # exponential: lr * rate ** (step / lr_decay_steps)
+    lr_decay_steps: int = 50_000
+    warmup_steps: int = 0             # linear warm-up from 0
+    beta_1: float = 0.9
+    beta_2: float = 0.99
+    clip_global_norm: float = 0.0     # 0 = no clipping
+    # Learning-rate multipliers of parameter groups ("encoder", "decoder", "pose_cnn",
+    # "translation", "rotation", "intrinsics"); missing groups use 1.
+    lr_multipliers: dict[str, float] = field(default_factory=dict)
+    precision: str = "float32"        # "float32" or "mixed_bfloat16"
+    seed: int = 0
+    log_every: int = 50
+    image_every: int = 500            # TensorBoard disparity images
+    val_every: int = 500
+    val_batches: int = 8
+    checkpoint_every: int = 1000
+    keep_checkpoints: int = 3
+    on_nonfinite: str = "stop"        # "stop" (keep last good checkpoint) or "skip" the batch
+    strategy: str = "default"         # "default", "mirrored" or "multiworker"
+
+
+@dataclass
+class Config:
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    # -- serialisation -------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        def plain(v):
+            if isinstance(v, tuple):
+                return [plain(x) for x in v]
+            if isinstance(v, dict):
+                return {k: plain(x) for k, x in v.items()}
+            return v
+        return {s.name: {k: plain(v) for k, v in dataclasses.asdict(getattr(self, s.name)).items()}
+                for s in dataclasses.fields(self)}
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write atomically so a crash never leaves half a config in a run folder."""
+        path = Path(path)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(self.to_yaml())
+        os.replace(tmp, path)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None) -> "Config":
+        d = dict(d or {})
+        cfg = cls()
+        sections = {s.name for s in dataclasses.fields(cls)}
+        unknown = set(d) - sections
+        if unknown:
+            raise ConfigError(f"unknown config section(s) {sorted(unknown)}; "
+                              f"expected some of {sorted(sections)}")
+        for name, values in d.items():
+            section = getattr(cfg, name)
+            if values is None:
+                continue
+            if not isinstance(values, dict):
+                raise ConfigError(f"config section '{name}' must be a mapping, got {values!r}")
+            for key, value in values.items():
+                _set_field(section, name, key, value)
+        return cfg
+
+    @classmethod
+    def load(cls, name_or_path: str | os.PathLike) -> "Config":
+        """Load a preset name (``paper``, ``cpu``) or a YAML file path."""
+        path = resolve_preset(name_or_path)
+        try:
+            d = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{path}: not valid YAML: {e}") from e
+        return cls.from_dict(d)
+
+    def override(self, assignments: list[str] | tuple[str, ...]) -> "Config":
+        """Apply ``section.key=value`` strings in place (value parsed as YAML); returns self."""
+        for a in assignments:
+            if "=" not in a or "." not in a.split("=", 1)[0]:
+                raise ConfigError(f"override '{a}' is not of the form section.key=value")
+            lhs, rhs = a.split("=", 1)
+            section_name, key = lhs.strip().split(".", 1)
+            if section_name not in {s.name for s in dataclasses.fields(self)}:
+                raise ConfigError(f"override '{a}': unknown section '{section_name}'")
+            try:
+                value = yaml.safe_load(rhs) if rhs.strip() else ""
+            except yaml.YAMLError as e:
+                raise ConfigError(f"override '{a}': cannot parse value: {e}") from e
+            _set_field(getattr(self, section_name), section_name, key.strip(), value)
+        return self
+
+
+class ConfigError(ValueError):
+    """A configuration file or override that does not fit the schema."""
+
+
+def resolve_preset(name_or_path: str | os.PathLike) -> Path:
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        if not p.exists():
+            raise ConfigError(f"config file {p} does not exist")
+        return p
+    preset = PRESET_DIR / f"{name_or_path}.yaml"
+    if not preset.exists():
+        names = sorted(x.stem for x in PRESET_DIR.glob("*.yaml"))
+        raise ConfigError(f"no preset named '{name_or_path}' (available: {names}) and no such file")
+    return preset
+
+
+def _set_field(section: Any, section_name: str, key: str, value: Any) -> None:
+    hints = get_type_hints(type(section))
+    if key not in hints:
+        raise ConfigError(f"unknown key '{section_name}.{key}'; known keys: {sorted(hints)}")
+    setattr(section, key, _coerce(hints[key], value, f"{section_name}.{key}"))
+
+
+def _coerce(tp: Any, value: Any, where: str) -> Any:
+    origin = get_origin(tp)
+    try:
+        if origin is tuple:
+            args = get_args(tp)
+            if not isinstance(value, (list, tuple)):
+                value = [value]
+            if len(args) == 2 and args[1] is Ellipsis:
+                return tuple(_coerce(args[0], v, where) for v in value)
+            if len(value) != len(args):
+                raise ConfigError(f"{where}: expected {len(args)} values, got {value!r}")
+            return tuple(_coerce(a, v, where) for a, v in zip(args, value))
+        if origin is dict:
+            if not isinstance(value, dict):
+                raise ConfigError(f"{where}: expected a mapping, got {value!r}")
+            _, vt = get_args(tp)
+            return {str(k): _coerce(vt, v, where) for k, v in value.items()}
+        if tp is bool:
+            if isinstance(value, bool):
+                return value
+            raise ConfigError(f"{where}: expected true/false, got {value!r}")
+        if tp is int:
+            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                raise ConfigError(f"{where}: expected an integer, got {value!r}")
+            return int(value)
+        if tp is float:
+            if isinstance(value, bool):
+                raise ConfigError(f"{where}: expected a number, got {value!r}")
+            return float(value)
+        if tp is str:
+            return "" if value is None else str(value)
+    except (TypeError, ValueError) as e:
+        if isinstance(e, ConfigError):
+            raise
+        raise ConfigError(f"{where}: cannot use {value!r}: {e}") from e
+    return value
+
+
+def scaled_widths(widths: tuple[int, ...], multiplier: float, count: int) -> tuple[int, ...]:
+    """Channel widths after the width multiplier (at least 4 channels each)."""
+    if count > len(widths):
+        raise ConfigError(f"num_blocks={count} but only {len(widths)} widths are configured")
+    return tuple(max(4, int(round(w * multiplier))) for w in widths[:count])
