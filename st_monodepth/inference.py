@@ -1,0 +1,179 @@
+"""Running an exported model on a user's video or image folder.
+
+Reads frames with OpenCV, predicts per-frame metric depth and per-pair motion and intrinsics,
+chains the motion into a trajectory and writes everything a user needs to inspect or
+evaluate it (``tools/infer.py`` is the command line).
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm")
+VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".mpg", ".mpeg", ".m4v")
+
+
+class InputError(ValueError):
+    """The input is not a readable video or image folder."""
+
+
+@dataclass
+class FrameSource:
+    """Frames of a video file or a folder of images, in order, as RGB uint8."""
+    path: Path
+    fps: float
+    count: int
+    kind: str  # "video" or "folder"
+
+    @classmethod
+    def open(cls, path: str | os.PathLike, fps: float | None = None) -> "FrameSource":
+        path = Path(path)
+        if not path.exists():
+            raise InputError(f"input {path} does not exist")
+        if path.is_dir():
+            files = sorted(f for f in path.iterdir() if f.suffix.lower() in IMAGE_EXTENSIONS)
+            if not files:
+                raise InputError(f"folder {path} holds no images ({', '.join(IMAGE_EXTENSIONS)})")
+            src = cls(path, fps or 10.0, len(files), "folder")
+            src._files = files
+            return src
+        if path.suffix.lower() in IMAGE_EXTENSIONS:
+            raise InputError(f"{path} is a single image; pass a folder of frames or a video")
+        cap = cv2.VideoCapture(str(path))
+        if not cap.isOpened():
+            raise InputError(f"{path} is not a video OpenCV can open")
+        ok, _ = cap.read()
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        video_fps = cap.get(cv2.CAP_PROP_FPS)
+        cap.release()
+        if not ok:
+            raise InputError(f"{path}: no frame could be decoded")
+        return cls(path, fps or (video_fps if video_fps and video_fps > 0 else 10.0), n, "video")
+
+    def frames(self) -> Iterator[np.ndarray]:
+        if self.kind == "folder":
+            for f in self._files:
+                img = cv2.imread(str(f), cv2.IMREAD_COLOR)
+                if img is None:
+                    raise InputError(f"cannot read image {f}")
+                yield cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+            return
+        cap = cv2.VideoCapture(str(self.path))
+        try:
+            while True:
+                ok, img = cap.read()
+                if not ok:
+                    break
+                yield cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        finally:
+            cap.release()
+
+
+def save_depth_png(path: Path, depth_m: np.ndarray) -> None:
+    """KITTI convention: uint16 PNG of metres x 256, 0 = no value."""
+    d = np.clip(np.nan_to_num(depth_m, nan=0.0, posinf=0.0) * 256.0, 0, 65535).astype(np.uint16)
+    if not cv2.imwrite(str(path), d):
+        raise OSError(f"could not write {path}")
+
+
+def colorize_disparity(disp: np.ndarray) -> np.ndarray:
+    """A magma-coloured preview (near = bright), RGB uint8."""
+    import matplotlib
+    v = disp / max(float(np.percentile(disp, 95)), 1e-6)
+    return (matplotlib.colormaps["magma"](np.clip(v, 0, 1))[..., :3] * 255).astype(np.uint8)
+
+
+def chain_camera_poses(T_prev_to_cur: list[np.ndarray]) -> np.ndarray:
+    """Camera-to-world poses from relative motions T_{k-1 -> k} (world = first camera)."""
+    poses = [np.eye(4)]
+    for T in T_prev_to_cur:
+        poses.append(poses[-1] @ np.linalg.inv(T))
+    return np.stack(poses)
+
+
+def write_trajectory(out: Path, poses: np.ndarray, times: np.ndarray) -> None:
+    """KITTI format (12 numbers a line) and TUM format (t x y z qx qy qz qw)."""
+    from scipy.spatial.transform import Rotation
+    with open(out / "trajectory_kitti.txt", "w") as f:
+        for P in poses:
+            f.write(" ".join(f"{v:.9e}" for v in P[:3, :4].reshape(-1)) + "\n")
+    quats = Rotation.from_matrix(poses[:, :3, :3]).as_quat()  # x, y, z, w
+    with open(out / "trajectory_tum.txt", "w") as f:
+        for t, P, q in zip(times, poses, quats):
+            f.write(f"{t:.6f} " + " ".join(f"{v:.9f}" for v in (*P[:3, 3], *q)) + "\n")
+
+
+def plot_trajectory(path: Path, poses: np.ndarray, title: str = "") -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(4.5, 4.5))
+    ax.plot(poses[:, 0, 3], poses[:, 2, 3], "-", lw=1.5)
+    ax.plot(poses[0, 0, 3], poses[0, 2, 3], "go", label="start")
+    ax.set_xlabel("x (m, right)")
+    ax.set_ylabel("z (m, forward)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(title or "estimated trajectory (camera 1 frame)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run_inference(model_dir: str | os.PathLike, input_path: str | os.PathLike,
+                  out_dir: str | os.PathLike, fps: float | None = None,
+                  max_frames: int | None = None) -> dict:
+    """Depth for every frame, motion and intrinsics for every consecutive pair."""
+    import tensorflow as tf
+    src = FrameSource.open(input_path, fps)
+    out = Path(out_dir)
+    (out / "depth").mkdir(parents=True, exist_ok=True)
+    (out / "preview").mkdir(parents=True, exist_ok=True)
+    try:
+        model = tf.saved_model.load(str(model_dir))
+    except (OSError, IOError, ValueError) as e:
+        raise InputError(f"{model_dir} is not a SavedModel written by tools/export.py: {e}") from e
+    rel, intrinsics, prev = [], [], None
+    n = 0
+    for i, frame in enumerate(src.frames()):
+        if max_frames is not None and i >= max_frames:
+            break
+        if prev is not None and frame.shape != prev.shape:
+            raise InputError(f"frame {i} has size {frame.shape[1]}x{frame.shape[0]}, "
+                             f"the previous {prev.shape[1]}x{prev.shape[0]}")
+        x = tf.constant(frame[None])
+        d = model.depth(x)
+        depth = d["depth"].numpy()[0]
+        save_depth_png(out / "depth" / f"{i:06d}.png", depth)
+        prev_rgb = colorize_disparity(d["disparity"].numpy()[0])
+        cv2.imwrite(str(out / "preview" / f"{i:06d}.jpg"),
+                    cv2.cvtColor(np.concatenate([frame, prev_rgb], axis=0), cv2.COLOR_RGB2BGR))
+        if prev is not None:
+            m = model.motion(x, tf.constant(prev[None]))
+            rel.append(m["T_t_prime_to_t"].numpy()[0].astype(np.float64))
+            intrinsics.append(m["intrinsics"].numpy()[0].tolist())
+        prev = frame
+        n += 1
+    if n == 0:
+        raise InputError(f"{input_path}: no frames read")
+    poses = chain_camera_poses(rel)
+    times = np.arange(n) / src.fps
+    write_trajectory(out, poses, times)
+    plot_trajectory(out / "trajectory.png", poses)
+    h, w = prev.shape[:2]
+    mean = np.mean(intrinsics, axis=0).tolist() if intrinsics else None
+    summary = {"input": str(input_path), "frames": n, "fps": src.fps, "width": w, "height": h,
+               "intrinsics_units": f"pixels of the input size {w}x{h}",
+               "intrinsics_mean": dict(zip(("fx", "fy", "x0", "y0"), mean)) if mean else None,
+               "intrinsics_per_pair": [dict(zip(("fx", "fy", "x0", "y0"), k)) for k in intrinsics],
+               "trajectory": {"kitti": "trajectory_kitti.txt", "tum": "trajectory_tum.txt",
+                              "convention": "camera-to-world poses, world = first camera"},
+               "depth_png": "depth/NNNNNN.png: uint16, metres x 256"}
+    (out / "intrinsics.json").write_text(json.dumps(summary, indent=2))
+    return summary

@@ -1,0 +1,549 @@
+"""Training: optimiser and schedule, the distributed train step, and the trainer loop.
+
+The trainer owns everything that makes a run reproducible and safe to interrupt: the resolved
+config in ``RUN/config.yaml``, ``RUN/metrics.jsonl`` (one JSON object per logged step),
+TensorBoard events, checkpoints (model, optimisers, step, intrinsics running mean) written
+through ``tf.train.CheckpointManager``, exact resume, SIGINT/SIGTERM handling and the
+non-finite guard.
+
+Batch and learning-rate semantics under ``tf.distribute``: ``train.batch_size`` is the
+*global* batch; each of the N replicas gets ``batch_size / N`` samples, computes the mean loss
+over its share, and the gradients are summed and divided by N, i.e. the update is the gradient
+of the mean loss over the global batch. The learning rate therefore means the same thing for
+any number of replicas; scale it yourself if you scale the global batch.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+import tensorflow as tf
+import keras
+
+from .config import Config, TrainConfig
+from . import losses as losses_lib
+
+PARAMETER_GROUPS = ("encoder", "decoder", "pose_cnn", "translation", "rotation", "intrinsics")
+INTRINSICS_NAMES = ("fx", "fy", "x0", "y0")
+
+
+class NonFiniteLossError(RuntimeError):
+    """Raised when a step produces a non-finite loss or gradient and on_nonfinite='stop'."""
+
+
+# --------------------------------------------------------------------------------------------
+# Precision, strategy, schedule, optimisers
+# --------------------------------------------------------------------------------------------
+def set_precision(policy: str) -> None:
+    """Set the global Keras dtype policy before the model is built."""
+    if policy not in ("float32", "mixed_bfloat16"):
+        raise ValueError(f"train.precision must be 'float32' or 'mixed_bfloat16', got {policy!r}")
+    keras.mixed_precision.set_global_policy(policy)
+
+
+def make_strategy(name: str) -> tf.distribute.Strategy:
+    """``default`` (one device), ``mirrored`` (all local GPUs, or all logical CPUs when there
+    are no GPUs) or ``multiworker`` (hosts described by the ``TF_CONFIG`` environment)."""
+    if name == "default":
+        return tf.distribute.get_strategy()
+    if name == "mirrored":
+        gpus = tf.config.list_logical_devices("GPU")
+        devices = [d.name for d in gpus] or [d.name for d in tf.config.list_logical_devices("CPU")]
+        return tf.distribute.MirroredStrategy(devices)
+    if name == "multiworker":
+        if "TF_CONFIG" not in os.environ:
+            raise ValueError("train.strategy=multiworker needs the TF_CONFIG environment variable "
+                             "describing the cluster (see the TensorFlow distributed guide)")
+        return tf.distribute.MultiWorkerMirroredStrategy()
+    raise ValueError(f"train.strategy must be default, mirrored or multiworker, got {name!r}")
+
+
+@keras.saving.register_keras_serializable("st_monodepth")
+class LearningRate(keras.optimizers.schedules.LearningRateSchedule):
+    """Linear warm-up, then constant / exponential / step decay, times a group multiplier."""
+
+    def __init__(self, base: float, schedule: str = "constant", decay_rate: float = 0.5,
+                 decay_steps: int = 1, warmup_steps: int = 0, multiplier: float = 1.0):
+        if schedule not in ("constant", "exponential", "step"):
+            raise ValueError(f"train.lr_schedule must be constant, exponential or step, got {schedule!r}")
+        self.base, self.schedule, self.decay_rate = float(base), schedule, float(decay_rate)
+        self.decay_steps, self.warmup_steps = max(1, int(decay_steps)), int(warmup_steps)
+        self.multiplier = float(multiplier)
+
+    @classmethod
+    def from_train_config(cls, t: TrainConfig, multiplier: float = 1.0) -> "LearningRate":
+        return cls(t.learning_rate, t.lr_schedule, t.lr_decay_rate, t.lr_decay_steps,
+                   t.warmup_steps, multiplier)
+
+    def __call__(self, step):
+        step = tf.cast(step, tf.float32)
+        lr = tf.constant(self.base * self.multiplier, tf.float32)
+        if self.schedule == "exponential":
+            lr = lr * tf.pow(self.decay_rate, step / self.decay_steps)
+        elif self.schedule == "step":
+            lr = lr * tf.pow(self.decay_rate, tf.floor(step / self.decay_steps))
+        if self.warmup_steps > 0:
+            lr = lr * tf.minimum(1.0, (step + 1.0) / self.warmup_steps)
+        return lr
+
+    def get_config(self):
+        return dict(base=self.base, schedule=self.schedule, decay_rate=self.decay_rate,
+                    decay_steps=self.decay_steps, warmup_steps=self.warmup_steps,
+                    multiplier=self.multiplier)
+
+
+def make_optimizers(model, t: TrainConfig) -> list[tuple[keras.optimizers.Optimizer, list]]:
+    """One Adam per distinct learning-rate multiplier.
+
+    Adam is invariant to gradient scale, so a per-group learning rate cannot be had by scaling
+    gradients; groups that share a multiplier share an optimiser instead.
+    """
+    unknown = set(t.lr_multipliers) - set(PARAMETER_GROUPS)
+    if unknown:
+        raise ValueError(f"train.lr_multipliers has unknown group(s) {sorted(unknown)}; "
+                         f"groups are {list(PARAMETER_GROUPS)}")
+    by_mult: dict[float, list] = {}
+    groups = model.parameter_groups()
+    covered = set()
+    for name, variables in groups.items():
+        m = float(t.lr_multipliers.get(name, 1.0))
+        by_mult.setdefault(m, []).extend(variables)
+        covered.update(id(v) for v in variables)
+    rest = [v for v in model.trainable_variables if id(v) not in covered]
+    if rest:
+        by_mult.setdefault(1.0, []).extend(rest)
+    result = []
+    for m, variables in sorted(by_mult.items()):
+        if m == 0.0:
+            continue  # a frozen group
+        opt = keras.optimizers.Adam(learning_rate=LearningRate.from_train_config(t, m),
+                                    beta_1=t.beta_1, beta_2=t.beta_2)
+        opt.build(variables)
+        result.append((opt, variables))
+    return result
+
+
+# --------------------------------------------------------------------------------------------
+# The train step
+# --------------------------------------------------------------------------------------------
+def temporal_weight_at(step: int, loss_cfg) -> float:
+    """Stereo warm-up: 0 before temporal_start_step, then a linear ramp to 1."""
+    if step < loss_cfg.temporal_start_step:
+        return 0.0
+    if loss_cfg.temporal_ramp_steps <= 0:
+        return 1.0
+    return min(1.0, (step - loss_cfg.temporal_start_step + 1) / loss_cfg.temporal_ramp_steps)
+
+
+class TrainStep:
+    """The distributed train step: forward, paper loss, all-reduce, clip, guarded update.
+
+    Gradients are all-reduced here (not inside the optimiser) so that global-norm clipping
+    and the non-finite check see the gradient of the global batch, exactly as on one device.
+    Keras optimisers all-reduce (sum) again inside ``apply`` when called in a replica context,
+    so the summed gradient is handed over divided by the replica count.
+    """
+
+    def __init__(self, model, optimizers, cfg: Config, strategy: tf.distribute.Strategy):
+        self.model, self.optimizers, self.cfg, self.strategy = model, optimizers, cfg, strategy
+        self.variables = [v for _, vs in optimizers for v in vs]
+        self.skip_nonfinite = True  # never apply a non-finite update, whatever the policy
+        # MaxPoolWithArgmax has no XLA kernel, so this must stay un-jitted (XLA is also
+        # slower on this CPU); see docs/architecture.md.
+        self._step = tf.function(self._distributed_step, jit_compile=False, reduce_retracing=True)
+
+    def _replica_step(self, batch, temporal_weight):
+        ctx = tf.distribute.get_replica_context()
+        n = tf.cast(ctx.num_replicas_in_sync, tf.float32)
+        with tf.GradientTape() as tape:
+            outputs = self.model(batch["left"], training=True)
+            loss, terms = losses_lib.total_loss(batch, outputs, self.cfg.loss, temporal_weight)
+            scaled = loss / n
+        grads = tape.gradient(scaled, self.variables)
+        grads = [tf.zeros_like(v) if g is None else tf.convert_to_tensor(g)
+                 for g, v in zip(grads, self.variables)]
+        grads = ctx.all_reduce(tf.distribute.ReduceOp.SUM, grads)
+        gnorm = tf.linalg.global_norm(grads)
+        mean_loss = ctx.all_reduce(tf.distribute.ReduceOp.SUM, scaled)
+        finite = tf.logical_and(tf.math.is_finite(gnorm), tf.math.is_finite(mean_loss))
+        clip = self.cfg.train.clip_global_norm
+        if clip > 0:
+            factor = tf.minimum(1.0, clip / tf.maximum(gnorm, 1e-12))
+            grads = [g * factor for g in grads]
+
+        def apply():
+            i = 0
+            for opt, vs in self.optimizers:
+                opt.apply([g / n for g in grads[i:i + len(vs)]], vs)
+                i += len(vs)
+            return tf.constant(True)
+
+        tf.cond(finite, apply, lambda: tf.constant(False))
+        intr = tf.reduce_mean(tf.cast(outputs["intrinsics"], tf.float32), axis=[0, 1])
+        intr = ctx.all_reduce(tf.distribute.ReduceOp.SUM, intr) / n
+        terms = {k: ctx.all_reduce(tf.distribute.ReduceOp.SUM, tf.cast(v, tf.float32)) / n
+                 for k, v in terms.items()}
+        terms["loss"] = mean_loss
+        terms["grad_norm"] = gnorm
+        return terms, intr, finite
+
+    def _distributed_step(self, batch, temporal_weight):
+        terms, intr, finite = self.strategy.run(self._replica_step, args=(batch, temporal_weight))
+        first = self.strategy.experimental_local_results
+        return ({k: first(v)[0] for k, v in terms.items()}, first(intr)[0], first(finite)[0])
+
+    def __call__(self, batch, temporal_weight: float):
+        return self._step(batch, tf.constant(temporal_weight, tf.float32))
+
+
+def make_eval_step(model, cfg: Config):
+    """Loss terms and mean predicted intrinsics on a batch, in inference mode."""
+    @tf.function(jit_compile=False, reduce_retracing=True)
+    def step(batch):
+        outputs = model(batch["left"], training=False)
+        _, terms = losses_lib.total_loss(batch, outputs, cfg.loss, 1.0)
+        intr = tf.reduce_mean(tf.cast(outputs["intrinsics"], tf.float32), axis=[0, 1])
+        return {k: tf.cast(v, tf.float32) for k, v in terms.items()}, intr
+    return step
+
+
+# --------------------------------------------------------------------------------------------
+# Run folder helpers
+# --------------------------------------------------------------------------------------------
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def read_jsonl(path: str | os.PathLike) -> list[dict]:
+    path = Path(path)
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _truncate_jsonl(path: Path, last_step: int) -> None:
+    """On resume, drop records logged after the checkpoint we restart from, so the log has
+    neither a gap nor a repeat."""
+    if path.exists():
+        kept = [r for r in read_jsonl(path) if r.get("step", -1) <= last_step]
+        _atomic_write(path, "".join(json.dumps(r) + "\n" for r in kept))
+
+
+class Progress:
+    """A one-line progress bar with steps/s and ETA (plain lines when not on a terminal)."""
+
+    def __init__(self, total: int, start: int, stream=sys.stderr, every: int = 50):
+        self.total, self.start, self.stream, self.every = total, start, stream, every
+        self.t0 = time.perf_counter()
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        self._last = 0.0
+
+    def update(self, step: int, info: str) -> None:
+        now = time.perf_counter()
+        done = step - self.start
+        rate = done / max(now - self.t0, 1e-9)
+        eta = (self.total - step) / rate if rate > 0 else float("inf")
+        eta_s = time.strftime("%H:%M:%S", time.gmtime(eta)) if math.isfinite(eta) else "--:--:--"
+        frac = step / max(self.total, 1)
+        bar = "#" * int(frac * 24) + "-" * (24 - int(frac * 24))
+        line = f"step {step}/{self.total} [{bar}] {rate:.2f} step/s ETA {eta_s} {info}"
+        if self.tty:
+            if now - self._last > 0.2 or step == self.total:
+                self.stream.write("\r" + line[:160].ljust(160))
+                self.stream.flush()
+                self._last = now
+        elif step % self.every == 0 or step == self.total:
+            self.stream.write(line + "\n")
+            self.stream.flush()
+
+    def close(self):
+        if self.tty:
+            self.stream.write("\n")
+
+
+# --------------------------------------------------------------------------------------------
+# The trainer
+# --------------------------------------------------------------------------------------------
+@dataclass
+class TrainResult:
+    run_dir: Path
+    step: int
+    stopped: str            # "completed", "interrupted" or "nonfinite"
+    intrinsics_mean: list[float]
+    seconds: float
+
+
+class Trainer:
+    """Runs ``cfg.train.steps`` steps of the paper's training on a batched tf.data pipeline.
+
+    ``make_train_data(skip_batches)`` must return an (infinitely repeating) dataset of global
+    batches in the documented layout that starts ``skip_batches`` batches into the
+    deterministic stream; that is how a resumed run sees exactly the batches an uninterrupted
+    one would have. ``make_val_data()`` returns a finite dataset (or None).
+    """
+
+    def __init__(self, cfg: Config, run_dir: str | os.PathLike,
+                 make_train_data: Callable[[int], tf.data.Dataset],
+                 make_val_data: Callable[[], tf.data.Dataset | None] | None = None,
+                 strategy: tf.distribute.Strategy | None = None,
+                 model_builder: Callable | None = None):
+        from .model import build_model
+        self.cfg = cfg
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.make_train_data, self.make_val_data = make_train_data, make_val_data
+        set_precision(cfg.train.precision)
+        self.strategy = strategy or make_strategy(cfg.train.strategy)
+        n = self.strategy.num_replicas_in_sync
+        if cfg.train.batch_size % n:
+            raise ValueError(f"train.batch_size={cfg.train.batch_size} is not divisible by the "
+                             f"{n} replicas of the '{cfg.train.strategy}' strategy")
+        keras.utils.set_random_seed(cfg.train.seed)
+        builder = model_builder or build_model
+        with self.strategy.scope():
+            self.model = builder(cfg.model, cfg.data.height, cfg.data.width, seed=cfg.train.seed)
+            self.optimizers = make_optimizers(self.model, cfg.train)
+            self.step_var = tf.Variable(0, dtype=tf.int64, trainable=False, name="step")
+            # Running mean of the predicted intrinsics (pixels at the working resolution):
+            # what export stores as "the learned camera" for single-image depth.
+            self.intrinsics_ema = tf.Variable(tf.zeros([4]), trainable=False, name="intrinsics_ema")
+        ckpt_objects = {"model": self.model, "step": self.step_var,
+                        "intrinsics_ema": self.intrinsics_ema}
+        for i, (opt, _) in enumerate(self.optimizers):
+            ckpt_objects[f"optimizer_{i}"] = opt
+        self.checkpoint = tf.train.Checkpoint(**ckpt_objects)
+        self.manager = tf.train.CheckpointManager(self.checkpoint, self.run_dir / "checkpoints",
+                                                  max_to_keep=cfg.train.keep_checkpoints)
+        self.train_step = TrainStep(self.model, self.optimizers, cfg, self.strategy)
+        self.eval_step = make_eval_step(self.model, cfg)
+        self.metrics_path = self.run_dir / "metrics.jsonl"
+        self.val_path = self.run_dir / "val_metrics.jsonl"
+        self._stop_signal: int | None = None
+
+    # -- checkpoints ---------------------------------------------------------------------------
+    def restore(self) -> int:
+        """Restore the latest checkpoint (if any); returns the step it holds."""
+        latest = self.manager.latest_checkpoint
+        if latest is None:
+            return 0
+        self.checkpoint.restore(latest).assert_existing_objects_matched()
+        step = int(self.step_var.numpy())
+        _truncate_jsonl(self.metrics_path, step)
+        _truncate_jsonl(self.val_path, step)
+        return step
+
+    def save(self) -> str:
+        return self.manager.save(checkpoint_number=int(self.step_var.numpy()))
+
+    # -- the loop ------------------------------------------------------------------------------
+    def _on_signal(self, signum, frame):
+        self._stop_signal = signum
+
+    def _update_ema(self, intr: np.ndarray, step: int) -> None:
+        # A plain mean over the first 100 logged values, an EMA afterwards, so the estimate
+        # is neither dominated by the random initialisation nor slow to follow convergence.
+        k = min(step + 1, 100)
+        self.intrinsics_ema.assign(self.intrinsics_ema + (intr - self.intrinsics_ema) / k)
+
+    def fit(self, resume: bool = False, steps: int | None = None, progress: bool = True,
+            log_fn: Callable[[dict], None] | None = None) -> TrainResult:
+        cfg = self.cfg
+        total = int(steps if steps is not None else cfg.train.steps)
+        start = self.restore() if resume else 0
+        if not resume and self.manager.latest_checkpoint is not None:
+            raise FileExistsError(f"{self.run_dir} already holds checkpoints; pass --resume to "
+                                  "continue that run or choose another --out")
+        if not resume:
+            for p in (self.metrics_path, self.val_path):
+                p.unlink(missing_ok=True)
+        cfg.save(self.run_dir / "config.yaml")
+        writer = tf.summary.create_file_writer(str(self.run_dir / "tensorboard"))
+        dataset = self.make_train_data(start)
+        dist = self.strategy.experimental_distribute_dataset(dataset)
+        iterator = iter(dist)
+        old_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        bar = Progress(total, start, every=cfg.train.log_every) if progress else None
+        t0 = time.perf_counter()
+        step = start
+        stopped = "completed"
+        log_file = open(self.metrics_path, "a")
+        try:
+            while step < total:
+                batch = next(iterator)
+                tw = temporal_weight_at(step, cfg.loss)
+                terms, intr, finite = self.train_step(batch, tw)
+                if not bool(finite.numpy()):
+                    if cfg.train.on_nonfinite == "skip":
+                        record = {"step": step + 1, "skipped_nonfinite": True}
+                        log_file.write(json.dumps(record) + "\n")
+                        log_file.flush()
+                        step += 1
+                        self.step_var.assign(step)
+                        continue
+                    stopped = "nonfinite"
+                    last = self.manager.latest_checkpoint
+                    raise NonFiniteLossError(
+                        f"non-finite loss or gradient at step {step + 1} "
+                        f"(loss={float(terms['loss'].numpy())}); no update was applied and no "
+                        f"checkpoint written after it. Last good checkpoint: {last}. Lower "
+                        "train.learning_rate, set train.clip_global_norm, or set "
+                        "train.on_nonfinite=skip to skip such batches.")
+                step += 1
+                self.step_var.assign(step)
+                intr_np = intr.numpy()
+                self._update_ema(intr_np, step)
+                if step % cfg.train.log_every == 0 or step == total:
+                    record = self._record(step, terms, intr_np, batch, tw, time.perf_counter() - t0)
+                    log_file.write(json.dumps(record) + "\n")
+                    log_file.flush()
+                    self._tensorboard(writer, record, step, batch)
+                    if log_fn:
+                        log_fn(record)
+                if bar:
+                    bar.update(step, f"loss {float(terms['loss'].numpy()):.4f} "
+                                     f"fx {intr_np[0]:.1f} x0 {intr_np[2]:.1f}")
+                if self.make_val_data and cfg.train.val_every and step % cfg.train.val_every == 0:
+                    self.validate(step, writer)
+                if cfg.train.checkpoint_every and step % cfg.train.checkpoint_every == 0:
+                    self.save()
+                if self._stop_signal is not None:
+                    stopped = "interrupted"
+                    break
+            if stopped in ("completed", "interrupted"):
+                self.save()
+        finally:
+            log_file.close()
+            writer.close()
+            if bar:
+                bar.close()
+            for s, h in old_handlers.items():
+                signal.signal(s, h)
+        return TrainResult(self.run_dir, step, stopped, self.intrinsics_ema.numpy().tolist(),
+                           time.perf_counter() - t0)
+
+    def _record(self, step, terms, intr, batch, tw, elapsed) -> dict[str, Any]:
+        lr = float(LearningRate.from_train_config(self.cfg.train)(step - 1).numpy())
+        rec: dict[str, Any] = {"step": step, "time_s": round(elapsed, 3), "lr": lr,
+                               "temporal_weight": tw}
+        rec.update({k: float(v.numpy()) for k, v in terms.items()})
+        rec.update({n: float(v) for n, v in zip(INTRINSICS_NAMES, intr)})
+        gt = self._first_local(batch["intrinsics_gt"]).numpy().mean(axis=0)
+        rec.update({f"{n}_gt": float(v) for n, v in zip(INTRINSICS_NAMES, gt)})
+        return rec
+
+    def _first_local(self, value):
+        return self.strategy.experimental_local_results(value)[0]
+
+    def _tensorboard(self, writer, record, step, batch):
+        with writer.as_default(step=step):
+            for k, v in record.items():
+                if isinstance(v, (int, float)) and k != "step":
+                    tf.summary.scalar(k, v)
+            if self.cfg.train.image_every and step % self.cfg.train.image_every == 0:
+                left = self._first_local(batch["left"])[:2, 0]
+                disp = self.model.depth(left)[0][..., :1]
+                disp = disp / (tf.reduce_max(disp, axis=[1, 2, 3], keepdims=True) + 1e-6)
+                tf.summary.image("disparity_left", tf.cast(disp, tf.float32), max_outputs=2)
+                tf.summary.image("image_left", left, max_outputs=2)
+
+    def validate(self, step: int, writer=None) -> dict[str, float] | None:
+        data = self.make_val_data() if self.make_val_data else None
+        if data is None:
+            return None
+        sums: dict[str, float] = {}
+        intr_sum = np.zeros(4)
+        n = 0
+        for batch in data.take(self.cfg.train.val_batches):
+            terms, intr = self.eval_step(batch)
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + float(v.numpy())
+            intr_sum += intr.numpy()
+            n += 1
+        if n == 0:
+            return None
+        rec = {"step": step, **{k: v / n for k, v in sums.items()},
+               **{n_: float(v) for n_, v in zip(INTRINSICS_NAMES, intr_sum / n)}}
+        with open(self.val_path, "a") as f:
+            f.write(json.dumps(rec) + "\n")
+        if writer is not None:
+            with writer.as_default(step=step):
+                for k, v in rec.items():
+                    if k != "step":
+                        tf.summary.scalar(f"val/{k}", v)
+        return rec
+
+
+def load_trained_model(run_dir: str | os.PathLike, checkpoint: str | None = None):
+    """Rebuild a run's model from ``RUN/config.yaml`` and restore its latest checkpoint.
+
+    Returns ``(model, cfg, intrinsics_mean)``; intrinsics_mean is the running mean of the
+    predicted (fx, fy, x0, y0) at the working resolution.
+    """
+    from .model import build_model
+    run_dir = Path(run_dir)
+    cfg_path = run_dir / "config.yaml"
+    if not cfg_path.exists():
+        raise FileNotFoundError(f"{run_dir} is not a training run: {cfg_path} is missing")
+    cfg = Config.load(cfg_path)
+    set_precision(cfg.train.precision)
+    model = build_model(cfg.model, cfg.data.height, cfg.data.width, seed=cfg.train.seed)
+    intrinsics_ema = tf.Variable(tf.zeros([4]), trainable=False, name="intrinsics_ema")
+    ckpt = tf.train.Checkpoint(model=model, intrinsics_ema=intrinsics_ema)
+    path = checkpoint or tf.train.latest_checkpoint(str(run_dir / "checkpoints"))
+    if path is None:
+        raise FileNotFoundError(f"no checkpoint in {run_dir / 'checkpoints'}")
+    ckpt.restore(path).expect_partial()
+    return model, cfg, intrinsics_ema.numpy()
+
+
+def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | os.PathLike,
+                        run_dir: str | os.PathLike, val_split: str | os.PathLike | None = None,
+                        resume: bool = False, epochs: float | None = None,
+                        progress: bool = True, strategy: tf.distribute.Strategy | None = None,
+                        log_fn: Callable[[dict], None] | None = None) -> TrainResult:
+    """Train on a KITTI raw root (real, or the synthetic generator's ``DIR/raw``).
+
+    ``epochs`` (if given) sets ``train.steps`` from the split size. Writes
+    ``RUN/data_info.json`` (root, split, sample count, mean baseline) next to the config.
+    """
+    from .data import kitti, pipeline
+    train_set = kitti.RawDataset(data_root, kitti.read_split(split), cfg.data.src_offsets,
+                                 skip_unreadable=cfg.data.skip_unreadable)
+    if len(train_set) == 0:
+        raise ValueError(f"split {split} selects no usable training samples under {data_root}")
+    if epochs is not None:
+        cfg.train.steps = max(1, int(math.ceil(epochs * len(train_set) / cfg.train.batch_size)))
+    val_set = None
+    if val_split:
+        val_set = kitti.RawDataset(data_root, kitti.read_split(val_split), cfg.data.src_offsets,
+                                   skip_unreadable=cfg.data.skip_unreadable)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    info = {"data_root": str(data_root), "split": str(split), "val_split": str(val_split or ""),
+            "n_train_samples": len(train_set), "n_val_samples": len(val_set) if val_set else 0,
+            "baseline_m": float(np.mean(train_set.baselines())),
+            "intrinsics_gt_at_working_resolution": np.mean(
+                train_set.intrinsics_at(cfg.data.width, cfg.data.height), axis=0).tolist(),
+            "steps_per_epoch": int(math.ceil(len(train_set) / cfg.train.batch_size))}
+    _atomic_write(run_dir / "data_info.json", json.dumps(info, indent=2))
+
+    def train_data(skip_batches: int):
+        return pipeline.make_dataset(train_set, cfg.data, cfg.train.batch_size, training=True,
+                                     seed=cfg.train.seed, repeat=True, skip_batches=skip_batches)
+
+    def val_data():
+        return pipeline.make_dataset(val_set, cfg.data, cfg.train.batch_size, training=False,
+                                     seed=0, repeat=False)
+
+    trainer = Trainer(cfg, run_dir, train_data, val_data if val_set else None, strategy=strategy)
+    return trainer.fit(resume=resume, progress=progress, log_fn=log_fn)

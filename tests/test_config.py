@@ -1,0 +1,55 @@
+import pytest
+
+from st_monodepth.config import Config, ConfigError, resolve_preset
+
+
+def test_presets_load_and_differ():
+    paper, cpu = Config.load("paper"), Config.load("cpu")
+    assert (paper.data.height, paper.data.width) == (256, 512)
+    assert paper.train.batch_size == 4 and paper.train.beta_2 == 0.99
+    assert cpu.data.height * cpu.data.width < paper.data.height * paper.data.width
+    assert cpu.model.width_multiplier < paper.model.width_multiplier
+
+
+def test_yaml_round_trip(tmp_path):
+    cfg = Config.load("cpu").override(["train.lr_multipliers={intrinsics: 3.0}",
+                                       "data.src_offsets=[-2, 2]"])
+    path = tmp_path / "c.yaml"
+    cfg.save(path)
+    again = Config.load(path)
+    assert again == cfg
+    assert again.data.src_offsets == (-2, 2)
+    assert again.train.lr_multipliers == {"intrinsics": 3.0}
+
+
+def test_overrides_are_typed():
+    cfg = Config().override(["train.learning_rate=1e-4", "model.arch=separate",
+                             "data.augment_flip=true", "train.steps=10"])
+    assert cfg.train.learning_rate == pytest.approx(1e-4)
+    assert isinstance(cfg.train.steps, int) and cfg.train.steps == 10
+    assert cfg.model.arch == "separate" and cfg.data.augment_flip is True
+
+
+@pytest.mark.parametrize("bad, message", [
+    ("train.nope=1", "unknown key 'train.nope'"),
+    ("nope.x=1", "unknown section 'nope'"),
+    ("train.steps=1.5", "expected an integer"),
+    ("data.augment_flip=3", "expected true/false"),
+    ("learning_rate=1", "section.key=value"),
+    ("model.init_fx_range=[1, 2, 3]", "expected 2 values"),
+])
+def test_bad_overrides_name_the_problem(bad, message):
+    with pytest.raises(ConfigError, match=message.replace("[", r"\[")):
+        Config().override([bad])
+
+
+def test_unknown_preset_lists_the_available_ones():
+    with pytest.raises(ConfigError, match="available"):
+        resolve_preset("no_such_preset")
+
+
+def test_unknown_section_in_yaml(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text("trian:\n  steps: 3\n")
+    with pytest.raises(ConfigError, match="unknown config section"):
+        Config.load(p)
