@@ -15,6 +15,8 @@ from typing import Iterator
 import cv2
 import numpy as np
 
+from . import evaluation
+
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm")
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".mpg", ".mpeg", ".m4v")
 
@@ -89,26 +91,6 @@ def colorize_disparity(disp: np.ndarray) -> np.ndarray:
     return (matplotlib.colormaps["magma"](np.clip(v, 0, 1))[..., :3] * 255).astype(np.uint8)
 
 
-def chain_camera_poses(T_prev_to_cur: list[np.ndarray]) -> np.ndarray:
-    """Camera-to-world poses from relative motions T_{k-1 -> k} (world = first camera)."""
-    poses = [np.eye(4)]
-    for T in T_prev_to_cur:
-        poses.append(poses[-1] @ np.linalg.inv(T))
-    return np.stack(poses)
-
-
-def write_trajectory(out: Path, poses: np.ndarray, times: np.ndarray) -> None:
-    """KITTI format (12 numbers a line) and TUM format (t x y z qx qy qz qw)."""
-    from scipy.spatial.transform import Rotation
-    with open(out / "trajectory_kitti.txt", "w") as f:
-        for P in poses:
-            f.write(" ".join(f"{v:.9e}" for v in P[:3, :4].reshape(-1)) + "\n")
-    quats = Rotation.from_matrix(poses[:, :3, :3]).as_quat()  # x, y, z, w
-    with open(out / "trajectory_tum.txt", "w") as f:
-        for t, P, q in zip(times, poses, quats):
-            f.write(f"{t:.6f} " + " ".join(f"{v:.9f}" for v in (*P[:3, 3], *q)) + "\n")
-
-
 def plot_trajectory(path: Path, poses: np.ndarray, title: str = "") -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -162,9 +144,9 @@ def run_inference(model_dir: str | os.PathLike, input_path: str | os.PathLike,
         n += 1
     if n == 0:
         raise InputError(f"{input_path}: no frames read")
-    poses = chain_camera_poses(rel)
-    times = np.arange(n) / src.fps
-    write_trajectory(out, poses, times)
+    poses = evaluation.chain_relative_poses(np.stack(rel) if rel else np.zeros((0, 4, 4)))
+    evaluation.write_kitti_poses(out / "trajectory_kitti.txt", poses)
+    evaluation.write_tum_trajectory(out / "trajectory_tum.txt", poses, np.arange(n) / src.fps)
     plot_trajectory(out / "trajectory.png", poses)
     h, w = prev.shape[:2]
     mean = np.mean(intrinsics, axis=0).tolist() if intrinsics else None
