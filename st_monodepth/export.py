@@ -129,3 +129,37 @@ def export_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike,
         raise ValueError(f"run {run_dir} has no valid learned intrinsics ({intr}); was it trained?")
     return export_saved_model(model, out_dir, baseline_m, intr, cfg.data.height, cfg.data.width,
                               metadata={"run": str(run_dir), "arch": cfg.model.arch})
+
+
+def load_predictor(run: str | os.PathLike | None = None, model: str | os.PathLike | None = None):
+    """Something with the exported ``depth`` / ``motion`` interface.
+
+    ``run``: an in-process module built from a training run (same code path as the export);
+    ``model``: a SavedModel directory written by :func:`export_saved_model`. Exactly one.
+    Also returns the metadata dict (baseline, training size, learned intrinsics).
+    """
+    if (run is None) == (model is None):
+        raise ValueError("give exactly one of a training run (--run) or a SavedModel (--model)")
+    if run is not None:
+        from .training import load_trained_model
+        net, cfg, intr = load_trained_model(run)
+        info_path = Path(run) / "data_info.json"
+        if not info_path.exists():
+            raise FileNotFoundError(f"{info_path} is missing; cannot know the training baseline")
+        baseline = float(json.loads(info_path.read_text())["baseline_m"])
+        module = DepthMotionModule(net, baseline, intr, cfg.data.height, cfg.data.width)
+        meta = {"baseline_m": baseline, "intrinsics_train": [float(v) for v in intr],
+                "train_height": cfg.data.height, "train_width": cfg.data.width,
+                "run": str(run), "arch": cfg.model.arch}
+        return module, meta
+    model = Path(model)
+    if not (model / "saved_model.pb").exists():
+        raise FileNotFoundError(f"{model} is not a SavedModel directory (no saved_model.pb)")
+    loaded = tf.saved_model.load(str(model))
+    meta_path = model / "st_monodepth.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {
+        "baseline_m": float(loaded.baseline_m.numpy()),
+        "intrinsics_train": loaded.intrinsics_train.numpy().tolist(),
+        "train_height": int(loaded.train_height.numpy()),
+        "train_width": int(loaded.train_width.numpy())}
+    return loaded, meta

@@ -531,9 +531,10 @@ def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | 
     run_dir.mkdir(parents=True, exist_ok=True)
     info = {"data_root": str(data_root), "split": str(split), "val_split": str(val_split or ""),
             "n_train_samples": len(train_set), "n_val_samples": len(val_set) if val_set else 0,
-            "baseline_m": float(np.mean(train_set.baselines())),
+            "baseline_m": float(np.mean([s.baseline_m for s in train_set.samples])),
             "intrinsics_gt_at_working_resolution": np.mean(
-                train_set.intrinsics_at(cfg.data.width, cfg.data.height), axis=0).tolist(),
+                [s.calib.intrinsics_at(cfg.data.width, cfg.data.height)
+                 for s in train_set.samples], axis=0).tolist(),
             "steps_per_epoch": int(math.ceil(len(train_set) / cfg.train.batch_size))}
     _atomic_write(run_dir / "data_info.json", json.dumps(info, indent=2))
 

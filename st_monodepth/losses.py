@@ -1,0 +1,336 @@
+"""The paper's training loss (Chen et al., IROS 2021, eq. 3-8), as named terms.
+
+``total_loss`` is eq. 3 summed over ``LossConfig.num_scales`` scales::
+
+    L = Σ_s [ λ_p (l_p(I^l, Î^l) + l_p(I^r, Î^r))            stereo photometric, eq. 4
+            + λ_te · w_t · l_p(I^{l,t}, Î^{l,t})              temporal photometric, eq. 4-5
+            + λ_lr l_lr(D^l, D^r)                             left-right consistency, eq. 6
+            + λ_r / 2^s (l_r(D^l, I^l) + l_r(D^r, I^r)) ]     edge-aware smoothness, eq. 7
+
+Normalisation: every l_* is a mean over pixels (the paper's 1/N) and over the images it is
+computed for, i.e. the stereo terms are averaged over the B·F frames of the batch (t and every
+t') and the temporal term is a masked mean over the valid pixels of all B·S (t, t') pairs
+pooled together (so it is an average over sources, weighted by their valid-pixel counts). The
+scales are summed, not averaged (as in monodepth), with the image pyramid built by 2x2 average
+pooling (area resampling) and the intrinsics rescaled to every level with the pixel-centre
+convention of :func:`geometry.scale_intrinsics`.
+
+Conventions: SSIM uses 3x3 mean-pooled statistics on reflect-padded images, so every map has
+the size of its image and can be masked pixel by pixel; photometric maps are channel-averaged.
+The stereo reconstructions are not masked (as in monodepth): the strip of one view that the
+other camera never saw is sampled with a replicated border and stays in the mean. The temporal
+term is masked to pixels that land inside the source image in front of the camera.
+Model outputs are cast to float32 first, so a ``mixed_bfloat16`` model can feed them directly;
+degenerate outputs (disparity 0 or 1, huge poses, focal lengths <= 0) give finite values and
+gradients through the clamps of :mod:`st_monodepth.geometry` and a 0.01 px focal floor.
+"""
+from __future__ import annotations
+
+from typing import Mapping
+
+import tensorflow as tf
+
+from st_monodepth import geometry
+from st_monodepth.config import LossConfig
+
+__all__ = [
+    "SSIM_C1", "SSIM_C2", "ssim", "photometric_error", "masked_mean", "image_pyramid",
+    "lr_consistency", "edge_aware_smoothness", "stereo_terms", "temporal_error_map",
+    "temporal_term", "total_loss", "TERM_KEYS",
+]
+
+SSIM_C1 = 0.01 ** 2
+SSIM_C2 = 0.03 ** 2
+TERM_KEYS = ("photometric_stereo", "temporal", "lr_consistency", "smoothness", "total")
+# Focal lengths below this (pixels) are geometrically meaningless; flooring them keeps K^-1 and
+# the depth finite when a randomly initialised or diverging head outputs ~0 or negative values.
+_MIN_FOCAL_PX = 1e-2
+
+
+_REFLECT_1 = [[0, 0], [1, 1], [1, 1], [0, 0]]
+
+
+@tf.custom_gradient
+def _box3(images):
+    """3x3 mean of reflect-padded ``[N, H, W, C]`` -> same shape.
+
+    Hand-written gradient: the adjoint of a stride-1 3x3 mean is the same mean over the
+    zero-padded gradient, followed by folding the reflected border back (MirrorPadGrad). That
+    is ~2x cheaper on CPU than the generic AvgPoolGrad the autodiff would use, and this is the
+    most expensive part of the loss.
+    """
+    padded = tf.pad(images, _REFLECT_1, mode="REFLECT")
+    out = tf.nn.avg_pool2d(padded, ksize=3, strides=1, padding="VALID")
+
+    def grad(upstream):
+        spread = tf.nn.avg_pool2d(tf.pad(upstream, [[0, 0], [2, 2], [2, 2], [0, 0]]), ksize=3,
+                                  strides=1, padding="VALID")
+        return tf.raw_ops.MirrorPadGrad(input=spread, paddings=_REFLECT_1, mode="REFLECT")
+
+    return out, grad
+
+
+def ssim(x, y, c1: float = SSIM_C1, c2: float = SSIM_C2) -> tf.Tensor:
+    """Per-pixel SSIM of ``x, y [B, H, W, C]`` (values in [0, 1]) -> ``[B, H, W, C]``.
+
+    Means, variances and covariance come from 3x3 mean pooling over the images reflect-padded by
+    one pixel, so the map keeps the image size (needed for the per-pixel validity mask of the
+    temporal term) and border pixels see mirrored rather than zero neighbours.
+    """
+    x = tf.convert_to_tensor(x)
+    y = tf.cast(y, x.dtype)
+    # Two pooling calls: statistics of x alone are typically constants (the target image), so
+    # keeping them apart spares their share of the (expensive) pad and pool backward passes.
+    mu_x, e_xx = tf.split(_box3(tf.concat([x, x * x], -1)), 2, axis=-1)
+    mu_y, e_yy, e_xy = tf.split(_box3(tf.concat([y, y * y, x * y], -1)), 3, axis=-1)
+    sigma_x = e_xx - mu_x * mu_x
+    sigma_y = e_yy - mu_y * mu_y
+    sigma_xy = e_xy - mu_x * mu_y
+    num = (2.0 * mu_x * mu_y + c1) * (2.0 * sigma_xy + c2)
+    den = (mu_x * mu_x + mu_y * mu_y + c1) * (sigma_x + sigma_y + c2)
+    return num / den
+
+
+def photometric_error(image, reconstruction, alpha: float = 0.85) -> tf.Tensor:
+    """Eq. 4 per pixel: ``α (1 - SSIM)/2 + (1 - α) |I - Î|``, channel-averaged -> ``[B, H, W]``.
+
+    ``(1 - SSIM)/2`` is not clipped: with C1, C2 > 0 the pooled moments keep SSIM in [-1, 1]
+    (Cauchy-Schwarz), so a clip would only cost a full-size select in the backward pass.
+    """
+    image = tf.convert_to_tensor(image)
+    reconstruction = tf.cast(reconstruction, image.dtype)
+    dssim = 0.5 * (1.0 - ssim(image, reconstruction))
+    l1 = tf.abs(image - reconstruction)
+    return tf.reduce_mean(alpha * dssim + (1.0 - alpha) * l1, axis=-1)
+
+
+def masked_mean(values, mask) -> tf.Tensor:
+    """``Σ values·mask / max(Σ mask, 1)`` over all elements (0 when nothing is valid)."""
+    values = tf.convert_to_tensor(values)
+    mask = tf.cast(mask, values.dtype)
+    return tf.reduce_sum(values * mask) / tf.maximum(tf.reduce_sum(mask), 1.0)
+
+
+def image_pyramid(images, num_scales: int) -> list[tf.Tensor]:
+    """``[N, H, W, C]`` -> ``num_scales`` levels ``[N, H/2^s, W/2^s, C]`` by 2x2 average pooling.
+
+    Average pooling is area resampling for factor 2 (and, unlike ``resize(area)``, has an XLA
+    kernel). H and W must be divisible by ``2**(num_scales-1)``.
+    """
+    levels = [tf.convert_to_tensor(images)]
+    for _ in range(1, num_scales):
+        levels.append(tf.nn.avg_pool2d(levels[-1], ksize=2, strides=2, padding="VALID"))
+    return levels
+
+
+def _safe_intrinsics(intr) -> tf.Tensor:
+    fx, fy, x0, y0 = tf.unstack(intr, axis=-1)
+    return tf.stack([tf.maximum(fx, _MIN_FOCAL_PX), tf.maximum(fy, _MIN_FOCAL_PX), x0, y0], -1)
+
+
+# -- stereo (spatial) terms ------------------------------------------------------------------
+
+def _views(disp):
+    """``[N, h, w, 2]`` -> (own, other) ``[2N, h, w, 1]``: own = (D^l; D^r), other = (D^r; D^l).
+
+    A transpose instead of channel slices: its gradient is one transpose, not a zero-filled
+    full-size tensor per slice.
+    """
+    shape = tf.shape(disp)
+    own = tf.reshape(tf.transpose(disp, [3, 0, 1, 2]), [-1, shape[1], shape[2], 1])
+    other = tf.reshape(tf.transpose(tf.reverse(disp, [3]), [3, 0, 1, 2]),
+                       [-1, shape[1], shape[2], 1])
+    return own, other
+
+
+def _stereo_shift(own, n):
+    """Sampling shift (pixels) of both views stacked as (left; right): ``-d_l w`` then
+    ``+d_r w``."""
+    width = tf.cast(tf.shape(own)[2], own.dtype)
+    sign = tf.reshape(tf.repeat(tf.constant([-1.0, 1.0], own.dtype), n), [-1, 1, 1])
+    return sign * width * tf.squeeze(own, -1)
+
+
+def lr_consistency(disp) -> tf.Tensor:
+    """Eq. 6 for ``disp [N, h, w, 2]``: ``mean|d^l - d^r→l| + mean|d^r - d^l→r|`` (scalar),
+    where ``d^r→l(x) = d^r(x - d^l w)`` and ``d^l→r(x) = d^l(x + d^r w)``."""
+    disp = tf.convert_to_tensor(disp)
+    own, other = _views(disp)
+    other_warped = geometry.sample_horizontal(other, _stereo_shift(own, tf.shape(disp)[0]))
+    return 2.0 * tf.reduce_mean(tf.abs(own - other_warped))
+
+
+def edge_aware_smoothness(disp, image) -> tf.Tensor:
+    """Eq. 7: ``mean|∂x d| e^{-|∂x I|} + mean|∂y d| e^{-|∂y I|}`` (scalar).
+
+    ``disp [N, h, w, K]``, ``image [N, h, w, C]`` at the same scale. The weights use the
+    channel mean of ``|∂I|`` per pixel, and forward differences (maps one pixel smaller).
+    """
+    disp = tf.convert_to_tensor(disp)
+    image = tf.cast(image, disp.dtype)
+    ddx = tf.abs(disp[:, :, 1:] - disp[:, :, :-1])
+    ddy = tf.abs(disp[:, 1:] - disp[:, :-1])
+    wx = tf.exp(-tf.reduce_mean(tf.abs(image[:, :, 1:] - image[:, :, :-1]), -1, keepdims=True))
+    wy = tf.exp(-tf.reduce_mean(tf.abs(image[:, 1:] - image[:, :-1]), -1, keepdims=True))
+    return tf.reduce_mean(ddx * wx) + tf.reduce_mean(ddy * wy)
+
+
+def stereo_terms(left, right, disp, alpha: float = 0.85) -> dict[str, tf.Tensor]:
+    """The three spatial terms at one scale, unweighted.
+
+    Args:
+      left, right: ``[N, h, w, 3]`` images at this scale.
+      disp: ``[N, h, w, 2]`` disparities (fraction of width), channel 0 ``D^l``, 1 ``D^r``.
+    Returns scalars ``photometric`` = ``l_p(I^l, Î^l) + l_p(I^r, Î^r)`` (eq. 4, ``Î^l`` from
+    the right image at ``x - d_l w``, ``Î^r`` from the left at ``x + d_r w``),
+    ``lr_consistency`` (eq. 6) and ``smoothness`` = ``l_r(D^l, I^l) + l_r(D^r, I^r)`` (eq. 7),
+    each averaged over the N images.
+    """
+    left = tf.convert_to_tensor(left)
+    right = tf.cast(right, left.dtype)
+    return _stereo_terms_stacked(tf.concat([left, right], 0), tf.cast(disp, left.dtype), alpha)
+
+
+def _stereo_terms_stacked(views, disp, alpha):
+    """:func:`stereo_terms` with the images already stacked as ``views = (I^l; I^r) [2N, ...]``.
+
+    Both directions run as one batch of 2N: the views are reconstructed from (I^r; I^l). Means
+    over 2N images are half the paper's sums of the two directions, hence the factors 2.
+    """
+    n = tf.shape(disp)[0]
+    own, other = _views(disp)
+    shift = _stereo_shift(own, n)
+    reconstructed = geometry.sample_horizontal(tf.roll(views, n, axis=0), shift)
+    other_warped = geometry.sample_horizontal(other, shift)
+    return {
+        "photometric": 2.0 * tf.reduce_mean(photometric_error(views, reconstructed, alpha)),
+        "lr_consistency": 2.0 * tf.reduce_mean(tf.abs(own - other_warped)),
+        "smoothness": 2.0 * edge_aware_smoothness(own, views),
+    }
+
+
+# -- temporal term ---------------------------------------------------------------------------
+
+def temporal_error_map(target, source, disp_l_target, rotation, translation, intrinsics,
+                       baseline_m, alpha: float = 0.85, min_depth: float = 0.1,
+                       max_depth: float = 200.0):
+    """Photometric error of the source warped into the target (eq. 1, 4, 5), per pixel.
+
+    Args:
+      target, source: ``[N, h, w, 3]`` left images at t and t' (this scale).
+      disp_l_target: ``[N, h, w]`` the network's ``D^l`` of the target at this scale.
+      rotation, translation: ``[N, 3]`` axis-angle (rad) and translation (m) of ``T_src_to_t``
+        (the paper's ``T_{t'->t}``, as predicted); the inverse warp uses its inverse.
+      intrinsics: ``[N, 4]`` predicted ``K̂`` in pixels of *this* scale.
+      baseline_m: ``[N]`` stereo baseline (m).
+    Depth is the network's own: ``z = B f̂x / (d^l w)``, clamped into [min_depth, max_depth].
+    Returns ``(error [N, h, w], valid [N, h, w])``.
+    """
+    target = tf.convert_to_tensor(target)
+    dtype = target.dtype
+    intr = _safe_intrinsics(tf.cast(intrinsics, dtype))
+    width = tf.shape(target)[2]
+    depth = geometry.disparity_to_depth(tf.cast(disp_l_target, dtype), intr[:, 0], baseline_m,
+                                        width, min_depth, max_depth)
+    T_src_to_t = geometry.pose_vec_to_matrix(tf.cast(rotation, dtype),
+                                             tf.cast(translation, dtype))
+    coords, valid = geometry.inverse_warp_coords(depth, geometry.invert_pose(T_src_to_t), intr,
+                                                 min_depth, max_depth)
+    warped, _ = geometry.bilinear_sample(tf.cast(source, dtype), coords)
+    return photometric_error(target, warped, alpha), valid
+
+
+def temporal_term(target, source, disp_l_target, rotation, translation, intrinsics, baseline_m,
+                  alpha: float = 0.85, min_depth: float = 0.1,
+                  max_depth: float = 200.0) -> tf.Tensor:
+    """Temporal photometric loss at one scale: :func:`temporal_error_map` averaged over the
+    valid pixels of all N pairs (scalar). Arguments as in :func:`temporal_error_map`."""
+    error, valid = temporal_error_map(target, source, disp_l_target, rotation, translation,
+                                      intrinsics, baseline_m, alpha, min_depth, max_depth)
+    return masked_mean(error, valid)
+
+
+# -- total -----------------------------------------------------------------------------------
+
+def _merge_leading(x: tf.Tensor) -> tf.Tensor:
+    """[B, F, ...] -> [B*F, ...]."""
+    shape = tf.shape(x)
+    return tf.reshape(x, tf.concat([[-1], shape[2:]], 0))
+
+
+def total_loss(batch: Mapping[str, tf.Tensor], outputs: Mapping[str, object], cfg: LossConfig,
+               temporal_weight=1.0):
+    """Eq. 3 summed over scales; see the module docstring for the normalisation.
+
+    Args:
+      batch: ``left``, ``right`` ``[B, F, H, W, 3]``; ``baseline_m`` ``[B]`` (docs/design.md).
+      outputs: ``disp`` list of ``[B, F, H/2^s, W/2^s, 2]``; ``rotation``, ``translation``
+        ``[B, S, 3]`` of ``T_src_to_t``; ``intrinsics`` ``[B, S, 4]`` (pixels at H x W).
+        Cast to float32 first, so a ``mixed_bfloat16`` model can be fed directly.
+      cfg: loss weights and clamps; the first ``cfg.num_scales`` disparity scales are used.
+      temporal_weight: extra factor on ``λ_te`` (the trainer's warm-up ramp); number or tensor.
+    Returns:
+      ``(loss, terms)``: the scalar loss and a dict of weighted scalars ``photometric_stereo``,
+      ``temporal``, ``lr_consistency``, ``smoothness`` (each summed over scales) and ``total``.
+    """
+    f32 = tf.float32
+    disps = [tf.cast(d, f32) for d in outputs["disp"]]
+    if len(disps) < cfg.num_scales:
+        raise ValueError(f"loss.num_scales={cfg.num_scales} but the model returned only "
+                         f"{len(disps)} disparity scales")
+    disps = disps[:cfg.num_scales]
+    rotation = tf.cast(outputs["rotation"], f32)
+    translation = tf.cast(outputs["translation"], f32)
+    intrinsics = tf.cast(outputs["intrinsics"], f32)
+    left = tf.cast(batch["left"], f32)
+    right = tf.cast(batch["right"], f32)
+    baseline = tf.cast(batch["baseline_m"], f32)
+
+    shape = tf.shape(left)
+    b, f, height, width = shape[0], shape[1], shape[2], shape[3]
+    s_count = f - 1
+    # Stereo-only batches (no source frames, S = 0 known statically) skip the temporal term;
+    # the reflect padding of SSIM cannot run on an empty batch.
+    has_sources = rotation.shape[1] != 0
+    # Left and right of every frame share one pyramid, built once.
+    pyramid = image_pyramid(tf.concat([_merge_leading(left), _merge_leading(right)], 0),
+                            cfg.num_scales)
+
+    # Temporal pairs, flattened to B*S: target repeated for each of its sources.
+    rot_flat = tf.reshape(rotation, [-1, 3])
+    trans_flat = tf.reshape(translation, [-1, 3])
+    intr_flat = tf.reshape(intrinsics, [-1, 4])
+    base_flat = tf.repeat(baseline, s_count)
+
+    zero = tf.constant(0.0, f32)
+    photo_sum, temporal_sum, lr_sum, smooth_sum = zero, zero, zero, zero
+    for s, disp in enumerate(disps):
+        level = pyramid[s]
+        stereo = _stereo_terms_stacked(level, _merge_leading(disp), cfg.alpha)
+        photo_sum += stereo["photometric"]
+        lr_sum += stereo["lr_consistency"]
+        smooth_sum += stereo["smoothness"] / (2.0 ** s)
+
+        if not has_sources:
+            continue
+        lvl_shape = tf.shape(level)
+        h_s, w_s = lvl_shape[1], lvl_shape[2]
+        frames = tf.reshape(level[:b * f], [b, f, h_s, w_s, 3])
+        target = tf.reshape(tf.repeat(frames[:, :1], s_count, axis=1), [-1, h_s, w_s, 3])
+        source = tf.reshape(frames[:, 1:], [-1, h_s, w_s, 3])
+        disp_t = tf.reshape(tf.repeat(disp[:, :1, ..., 0], s_count, axis=1), [-1, h_s, w_s])
+        sx = tf.cast(w_s, f32) / tf.cast(width, f32)
+        sy = tf.cast(h_s, f32) / tf.cast(height, f32)
+        intr_s = geometry.scale_intrinsics(intr_flat, sx, sy)
+        temporal_sum += temporal_term(target, source, disp_t, rot_flat, trans_flat, intr_s,
+                                      base_flat, cfg.alpha, cfg.min_depth_m, cfg.max_depth_m)
+
+    temporal_weight = tf.cast(temporal_weight, f32)
+    terms = {
+        "photometric_stereo": cfg.lambda_p * photo_sum,
+        "temporal": cfg.lambda_te * temporal_weight * temporal_sum,
+        "lr_consistency": cfg.lambda_lr * lr_sum,
+        "smoothness": cfg.lambda_r * smooth_sum,
+    }
+    terms["total"] = tf.add_n([terms[k] for k in TERM_KEYS[:-1]])
+    return terms["total"], terms
