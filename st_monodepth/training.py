@@ -150,17 +150,23 @@ class TrainStep:
     and the non-finite check see the gradient of the global batch, exactly as on one device.
     Keras optimisers all-reduce (sum) again inside ``apply`` when called in a replica context,
     so the summed gradient is handed over divided by the replica count.
+
+    The update runs as a second ``strategy.run`` only when the host has seen a finite loss
+    and gradient: a ``tf.cond`` around ``optimizer.apply`` would be simpler but cannot cross
+    the optimiser's synchronisation point inside a replica context (MirroredStrategy
+    refuses it), and applying zeros instead would still move Adam's moments.
     """
 
     def __init__(self, model, optimizers, cfg: Config, strategy: tf.distribute.Strategy):
         self.model, self.optimizers, self.cfg, self.strategy = model, optimizers, cfg, strategy
         self.variables = [v for _, vs in optimizers for v in vs]
-        self.skip_nonfinite = True  # never apply a non-finite update, whatever the policy
-        # MaxPoolWithArgmax has no XLA kernel, so this must stay un-jitted (XLA is also
+        # MaxPoolWithArgmax has no XLA kernel, so these must stay un-jitted (XLA is also
         # slower on this CPU); see docs/architecture.md.
-        self._step = tf.function(self._distributed_step, jit_compile=False, reduce_retracing=True)
+        self._compute = tf.function(self._distributed_compute, jit_compile=False,
+                                    reduce_retracing=True)
+        self._apply = tf.function(self._distributed_apply, jit_compile=False)
 
-    def _replica_step(self, batch, temporal_weight):
+    def _replica_compute(self, batch, temporal_weight):
         ctx = tf.distribute.get_replica_context()
         n = tf.cast(ctx.num_replicas_in_sync, tf.float32)
         with tf.GradientTape() as tape:
@@ -178,30 +184,35 @@ class TrainStep:
         if clip > 0:
             factor = tf.minimum(1.0, clip / tf.maximum(gnorm, 1e-12))
             grads = [g * factor for g in grads]
-
-        def apply():
-            i = 0
-            for opt, vs in self.optimizers:
-                opt.apply([g / n for g in grads[i:i + len(vs)]], vs)
-                i += len(vs)
-            return tf.constant(True)
-
-        tf.cond(finite, apply, lambda: tf.constant(False))
+        grads = [g / n for g in grads]
         intr = tf.reduce_mean(tf.cast(outputs["intrinsics"], tf.float32), axis=[0, 1])
         intr = ctx.all_reduce(tf.distribute.ReduceOp.SUM, intr) / n
         terms = {k: ctx.all_reduce(tf.distribute.ReduceOp.SUM, tf.cast(v, tf.float32)) / n
                  for k, v in terms.items()}
         terms["loss"] = mean_loss
         terms["grad_norm"] = gnorm
-        return terms, intr, finite
+        return grads, terms, intr, finite
 
-    def _distributed_step(self, batch, temporal_weight):
-        terms, intr, finite = self.strategy.run(self._replica_step, args=(batch, temporal_weight))
-        first = self.strategy.experimental_local_results
-        return ({k: first(v)[0] for k, v in terms.items()}, first(intr)[0], first(finite)[0])
+    def _distributed_compute(self, batch, temporal_weight):
+        return self.strategy.run(self._replica_compute, args=(batch, temporal_weight))
+
+    def _replica_apply(self, grads):
+        i = 0
+        for opt, vs in self.optimizers:
+            opt.apply(grads[i:i + len(vs)], vs)
+            i += len(vs)
+
+    def _distributed_apply(self, grads):
+        self.strategy.run(self._replica_apply, args=(grads,))
 
     def __call__(self, batch, temporal_weight: float):
-        return self._step(batch, tf.constant(temporal_weight, tf.float32))
+        """Returns ``(terms, mean intrinsics, finite)``; the update is applied iff finite."""
+        grads, terms, intr, finite = self._compute(batch, tf.constant(temporal_weight, tf.float32))
+        first = lambda v: self.strategy.experimental_local_results(v)[0]
+        finite = first(finite)
+        if bool(finite.numpy()):
+            self._apply(grads)
+        return {k: first(v) for k, v in terms.items()}, first(intr), finite
 
 
 def make_eval_step(model, cfg: Config):

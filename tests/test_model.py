@@ -1,0 +1,250 @@
+"""The combined and separate networks: contract, validation, parameters, init, gradients."""
+import dataclasses
+
+import keras
+import numpy as np
+import pytest
+import tensorflow as tf
+
+from st_monodepth.config import Config, ModelConfig, scaled_widths
+from st_monodepth.model import (STMonoDepth, architecture_plan, build_model, count_parameters,
+                                flops_breakdown, forward_gflops, profiled_flops)
+
+H, W = 32, 64
+SMALL = ModelConfig(num_blocks=4, width_multiplier=0.25, fc_units=(32, 16))
+
+
+def small(arch: str, **changes) -> ModelConfig:
+    return dataclasses.replace(SMALL, arch=arch, **changes)
+
+
+@pytest.fixture(scope="module")
+def models():
+    return {arch: build_model(small(arch), H, W, seed=0) for arch in ("combined", "separate")}
+
+
+def _frames(batch, frames, seed=0, h=H, w=W):
+    return tf.random.stateless_uniform([batch, frames, h, w, 3], seed=[seed, 1])
+
+
+@pytest.mark.parametrize("arch", ["combined", "separate"])
+@pytest.mark.parametrize("batch,frames", [(1, 2), (3, 3)])
+def test_output_contract(models, arch, batch, frames):
+    out = models[arch](_frames(batch, frames), training=False)
+    assert set(out) == {"disp", "rotation", "translation", "intrinsics"}
+    assert len(out["disp"]) == SMALL.num_scales
+    for s, d in enumerate(out["disp"]):
+        assert d.shape == (batch, frames, H // 2 ** s, W // 2 ** s, 2) and d.dtype == tf.float32
+        assert float(tf.reduce_min(d)) > 0 and float(tf.reduce_max(d)) < SMALL.max_disparity
+    for key, n in (("rotation", 3), ("translation", 3), ("intrinsics", 4)):
+        assert out[key].shape == (batch, frames - 1, n) and out[key].dtype == tf.float32
+    # Near-identity motion at initialisation.
+    assert float(tf.reduce_max(tf.abs(out["rotation"]))) < 1e-3
+    assert float(tf.reduce_max(tf.abs(out["translation"]))) < 1e-2
+
+
+def test_input_size_validation():
+    with pytest.raises(ValueError, match=r"height 40 is not divisible by 2\*\*num_blocks = "
+                                         r"2\*\*4 = 16"):
+        build_model(small("combined"), 40, 64)
+    with pytest.raises(ValueError, match=r"width 100 .*2\*\*3 = 8"):
+        build_model(small("separate", num_blocks=3, num_scales=3), 32, 100)
+    with pytest.raises(ValueError, match="num_scales"):
+        build_model(small("combined", num_blocks=3, num_scales=4), 32, 64)
+    with pytest.raises(ValueError, match="arch"):
+        build_model(small("shared"), 32, 64)
+
+
+def test_call_rejects_bad_inputs(models):
+    m = models["combined"]
+    with pytest.raises(ValueError, match=r"width 72 not divisible by 2\*\*num_blocks"):
+        m(tf.zeros([1, 2, 32, 72, 3]))
+    with pytest.raises(ValueError, match="F >= 2"):
+        m(tf.zeros([1, 1, 32, 64, 3]))
+    with pytest.raises(ValueError, match=r"\[B, F, H, W, 3\]"):
+        m(tf.zeros([2, 32, 64, 3]))
+
+
+def test_combined_is_smaller_by_exactly_the_shared_encoder(models):
+    """separate - combined = pose CNN - (FC input width difference) x first FC layer x 3.
+
+    Everything else (depth net, FC layers after the first, all biases) is identical; the
+    first layer of each FC group reads 2*C_N pooled features (combined: t and t' bottlenecks)
+    or C_pose (separate: the pose CNN's pooled output)."""
+    def expected_difference(cfg):
+        c_n = scaled_widths(cfg.encoder_widths, cfg.width_multiplier, cfg.num_blocks)[-1]
+        width_diff = 2 * c_n - cfg.pose_cnn_widths[-1]
+        return count_pose_cnn(cfg) - width_diff * cfg.fc_units[0] * 3
+
+    def count_pose_cnn(cfg):
+        cfg = dataclasses.replace(cfg, arch="separate")
+        return sum(s.params for s in architecture_plan(cfg, 128, 128) if s.part == "pose_cnn")
+
+    comb, sep = count_parameters(models["combined"]), count_parameters(models["separate"])
+    assert comb["pose_cnn"] == 0 and sep["pose_cnn"] == count_pose_cnn(small("separate"))
+    assert comb["encoder"] == sep["encoder"] and comb["decoder"] == sep["decoder"]
+    assert sep["total"] - comb["total"] == expected_difference(small("separate")) > 0
+    # The same identity at the presets' sizes, from the plan (checked against built models
+    # in test_plan_matches_the_built_model).
+    for preset in ("paper", "cpu"):
+        cfg = Config.load(preset)
+        totals = {arch: sum(s.params for s in architecture_plan(
+            dataclasses.replace(cfg.model, arch=arch), cfg.data.height, cfg.data.width))
+            for arch in ("combined", "separate")}
+        diff = totals["separate"] - totals["combined"]
+        assert diff == expected_difference(cfg.model) > 0, preset
+
+
+@pytest.mark.parametrize("arch", ["combined", "separate"])
+def test_plan_matches_the_built_model(models, arch):
+    plan = architecture_plan(small(arch), H, W)
+    counts = count_parameters(models[arch])
+    assert sum(s.params for s in plan) == counts["total"] == models[arch].count_params()
+    for part in ("encoder", "decoder", "pose_cnn"):
+        assert sum(s.params for s in plan if s.part == part) == counts[part]
+
+
+def test_analytic_flops_match_tf_profiler(models):
+    """forward_gflops counts convolutions and bias adds; tf.profiler on the traced depth()
+    graph must agree exactly on those ops, and they must be ~all of its total."""
+    counted = profiled_flops(models["separate"], H, W)
+    conv_like = sum(counted.get(k, 0) for k in ("Conv2D", "Conv2DBackpropInput", "BiasAdd"))
+    assert conv_like == pytest.approx(forward_gflops(small("separate"), H, W) * 1e9, rel=1e-9)
+    assert conv_like / sum(counted.values()) > 0.99
+    fb = flops_breakdown(small("separate"), H, W)
+    assert fb["motion_per_pair"] > fb["heads"] > 0 and fb["pose_cnn"] > 0
+    assert flops_breakdown(small("combined"), H, W)["pose_cnn"] == 0
+
+
+def test_parameter_groups_partition_the_variables(models):
+    for arch, m in models.items():
+        groups = m.parameter_groups()
+        expected = {"encoder", "decoder", "translation", "rotation", "intrinsics"}
+        assert set(groups) == (expected | {"pose_cnn"} if arch == "separate" else expected)
+        ids = [id(v) for vs in groups.values() for v in vs]
+        assert len(ids) == len(set(ids)) == len(m.trainable_variables)
+        assert all(len(vs) > 0 for vs in groups.values())
+
+
+def test_intrinsics_start_in_the_configured_ranges_and_depend_on_the_seed():
+    cfg = small("combined", width_multiplier=0.125, fc_units=(16,))
+    x = _frames(2, 3, seed=5)
+    seen = []
+    for seed in (0, 1, 2):
+        m = build_model(cfg, H, W, seed=seed)
+        intr = m(x)["intrinsics"].numpy() / np.array([W, H, W, H], np.float32)
+        for j, (lo, hi) in enumerate((cfg.init_fx_range, cfg.init_fy_range, cfg.init_x0_range,
+                                      cfg.init_y0_range)):
+            assert np.all(intr[..., j] >= lo - 1e-3) and np.all(intr[..., j] <= hi + 1e-3)
+        # The tiny output kernel keeps every sample within ~1e-3 of the drawn value.
+        np.testing.assert_allclose(intr.reshape(-1, 4), np.broadcast_to(
+            m.init_intrinsics, (intr.size // 4, 4)), atol=2e-3)
+        seen.append(intr[0, 0])
+    assert not np.allclose(seen[0], seen[1]) and not np.allclose(seen[1], seen[2])
+    # The same seed gives the same network.
+    again = build_model(cfg, H, W, seed=1)(x)["intrinsics"].numpy() / np.float32([W, H, W, H])
+    np.testing.assert_array_equal(again[0, 0], seen[1])
+
+
+@pytest.mark.parametrize("arch", ["combined", "separate"])
+def test_every_trainable_variable_gets_a_gradient(models, arch):
+    m = models[arch]
+    x = _frames(2, 3, seed=7)
+    rng = np.random.default_rng(0)
+    with tf.GradientTape() as tape:
+        out = m(x, training=True)
+        # Random weights per output element so no term cancels by symmetry.
+        terms = [tf.reduce_mean(d * rng.normal(size=d.shape).astype(np.float32))
+                 for d in out["disp"]]
+        for key, scale in (("rotation", 1e2), ("translation", 1e1), ("intrinsics", 1e-2)):
+            v = out[key]
+            terms.append(scale * tf.reduce_mean(v * rng.normal(size=v.shape).astype(np.float32)))
+        loss = tf.add_n(terms)
+    grads = tape.gradient(loss, m.trainable_variables)
+    missing = [v.path for v, g in zip(m.trainable_variables, grads)
+               if g is None or not np.any(g.numpy() != 0)]
+    assert not missing, f"no gradient for {missing}"
+
+
+@pytest.mark.parametrize("arch", ["combined", "separate"])
+def test_depth_and_motion_agree_with_call(models, arch):
+    m = models[arch]
+    x = _frames(2, 3, seed=3)
+    out = m(x, training=False)
+    depth = tf.function(m.depth, jit_compile=False,
+                        input_signature=[tf.TensorSpec([None, H, W, 3], tf.float32)])
+    motion = tf.function(m.motion, jit_compile=False,
+                         input_signature=[tf.TensorSpec([None, H, W, 3], tf.float32)] * 2)
+    for f in range(3):
+        for s, d in enumerate(depth(x[:, f])):
+            np.testing.assert_allclose(d, out["disp"][s][:, f], rtol=1e-4, atol=1e-6)
+    for src in (1, 2):
+        mo = motion(x[:, 0], x[:, src])
+        for key in ("rotation", "translation", "intrinsics"):
+            np.testing.assert_allclose(mo[key], out[key][:, src - 1], rtol=1e-4, atol=1e-6)
+    # Dynamic batch: one trace, several batch sizes.
+    assert [d.shape[0] for d in depth(x[:1, 0])] == [1] * SMALL.num_scales
+    assert motion(x[:1, 0], x[:1, 1])["intrinsics"].shape == (1, 4)
+
+
+def test_tf_function_call_with_dynamic_batch(models):
+    m = models["combined"]
+    step = tf.function(lambda x: m(x, training=False), jit_compile=False,
+                       input_signature=[tf.TensorSpec([None, 3, H, W, 3], tf.float32)])
+    for batch in (1, 2):
+        out = step(_frames(batch, 3))
+        assert out["disp"][0].shape == (batch, 3, H, W, 2)
+        assert out["rotation"].shape == (batch, 2, 3)
+
+
+def test_config_round_trip_rebuilds_the_same_network(models):
+    m = models["separate"]
+    clone = STMonoDepth.from_config(m.get_config())
+    x = _frames(1, 2, seed=9)
+    np.testing.assert_allclose(clone(x)["disp"][0], m(x)["disp"][0], rtol=1e-6)
+    assert clone.count_params() == m.count_params()
+
+
+def test_checkpoint_restores_every_variable(models, tmp_path):
+    """The trainer checkpoints with tf.train.Checkpoint, which does not follow layers kept
+    only in Keras-tracked lists: every variable must be in the checkpoint."""
+    src = models["separate"]
+    dst = build_model(small("separate"), H, W, seed=123)
+    path = tf.train.Checkpoint(model=src).save(str(tmp_path / "ckpt"))
+    stored = [name for name, _ in tf.train.list_variables(path)
+              if name.startswith("model/")]
+    assert len(stored) == len(src.variables)
+    tf.train.Checkpoint(model=dst).restore(path).assert_existing_objects_matched()
+    for a, b in zip(src.variables, dst.variables):
+        np.testing.assert_array_equal(a.numpy(), b.numpy(), err_msg=a.path)
+    assert any(name.startswith("model/encoder/block1_conv_s2/") for name in stored)
+
+
+@pytest.fixture
+def bfloat16_policy():
+    keras.mixed_precision.set_global_policy("mixed_bfloat16")
+    try:
+        yield
+    finally:
+        keras.mixed_precision.set_global_policy("float32")
+
+
+@pytest.mark.parametrize("arch", ["combined", "separate"])
+def test_mixed_bfloat16(bfloat16_policy, arch):
+    m = build_model(small(arch, width_multiplier=0.125), H, W, seed=0)
+    assert m.encoder.strided[0].compute_dtype == "bfloat16"
+    x = _frames(2, 2)
+    with tf.GradientTape() as tape:
+        out = m(x, training=True)
+        loss = tf.add_n([tf.reduce_mean(d) for d in out["disp"]]
+                        + [tf.reduce_mean(out[k]) for k in ("rotation", "translation")]
+                        + [tf.reduce_mean(out["intrinsics"]) * 1e-3])
+    # The sigmoid / softplus outputs stay float32 (the losses need the precision).
+    assert all(d.dtype == tf.float32 for d in out["disp"])
+    assert {out[k].dtype for k in ("rotation", "translation", "intrinsics")} == {tf.float32}
+    assert out["disp"][0].shape == (2, 2, H, W, 2)
+    grads = tape.gradient(loss, m.trainable_variables)
+    assert all(g is not None and bool(tf.reduce_all(tf.math.is_finite(tf.cast(g, tf.float32))))
+               for g in grads)
+    intr = out["intrinsics"].numpy()[0, 0] / [W, H, W, H]
+    np.testing.assert_allclose(intr, m.init_intrinsics, atol=2e-2)

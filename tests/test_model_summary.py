@@ -1,0 +1,47 @@
+"""tools/model_summary.py: JSON output at a small size, in-process (no second TF start-up)."""
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from st_monodepth.config import Config
+from st_monodepth.model import build_model, count_parameters, forward_gflops
+
+TOOLS = Path(__file__).resolve().parent.parent / "tools"
+SMALL = ["--set", "model.num_blocks=4", "--set", "model.width_multiplier=0.25",
+         "--set", "model.fc_units=[32, 16]"]
+
+
+@pytest.fixture
+def tool(monkeypatch):
+    monkeypatch.syspath_prepend(str(TOOLS))          # the tools import their _common helper
+    spec = importlib.util.spec_from_file_location("model_summary", TOOLS / "model_summary.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("arch", ["combined", "separate"])
+def test_json_summary(tool, capsys, arch):
+    tool.main(["--arch", arch, "--height", "32", "--width", "64", "--config", "cpu", *SMALL,
+               "--json", "--profile"])
+    out = json.loads(capsys.readouterr().out)
+    cfg = Config.load("cpu").override([a for a in SMALL if a != "--set"])
+    cfg.model.arch = arch
+    counts = count_parameters(build_model(cfg.model, 32, 64))
+    assert out["arch"] == arch and (out["height"], out["width"]) == (32, 64)
+    assert out["params_total"] == counts["total"]
+    assert out["params_total"] == out["encoder"] + out["decoder"] + out["heads"] \
+        + out.get("pose_cnn", 0)
+    assert ("pose_cnn" in out) == (arch == "separate")
+    assert out["gflops_per_image"] == pytest.approx(forward_gflops(cfg.model, 32, 64), abs=1e-4)
+    assert out["profiler_gflops_per_image"] == pytest.approx(out["gflops_per_image"], rel=0.01)
+
+
+def test_text_summary_and_size_error(tool, capsys):
+    tool.main(["--arch", "combined", "--height", "32", "--width", "64", *SMALL])
+    text = capsys.readouterr().out
+    assert "params_total" in text and "GFLOP per image" in text
+    with pytest.raises(ValueError, match=r"width 72 is not divisible by 2\*\*num_blocks"):
+        tool.main(["--height", "32", "--width", "72", *SMALL])
