@@ -49,7 +49,17 @@ class ModelConfig:
     num_blocks: int = 7               # use the first num_blocks entries of the lists above
     num_scales: int = 4               # disparity outputs at 1, 1/2, 1/4, 1/8
     max_disparity: float = 0.3        # sigmoid output scaled to this fraction of image width
+    # Initial disparity (fraction of width; 0.02 is ~15 m on a KITTI-like camera). Starting at
+    # the sigmoid's midpoint (0.15, i.e. ~2 m) puts the stereo warp far outside the bilinear
+    # sampler's basin and the disparity collapsed to a constant on the cpu preset.
+    init_disparity: float = 0.02
     fc_units: tuple[int, ...] = (512, 512)   # hidden widths of each of the three FC groups
+    # How the FC groups read the two frames' latent codes (combined arch): "flatten" keeps the
+    # bottleneck's spatial layout (a yaw shifts image content sideways, which a global
+    # average nearly erases: the pose head learned no rotation with "gap"); optionally
+    # reduced to motion_code_channels by a 1x1 conv first (0 = keep all channels).
+    motion_features: str = "flatten"
+    motion_code_channels: int = 0
     pose_cnn_widths: tuple[int, ...] = (16, 32, 64, 128, 256, 256, 256)   # "separate" only
     pose_cnn_kernels: tuple[int, ...] = (7, 5, 3, 3, 3, 3, 3)
     rotation_scale: float = 0.01      # radians per unit of the rotation FC output
@@ -94,6 +104,10 @@ class TrainConfig:
     # Learning-rate multipliers of parameter groups ("encoder", "decoder", "pose_cnn",
     # "translation", "rotation", "intrinsics"); missing groups use 1.
     lr_multipliers: dict[str, float] = field(default_factory=dict)
+    # Steps during which a group is frozen (learning rate 0), e.g. {intrinsics: 800}: the
+    # intrinsics only get a useful gradient once the pose head predicts rotation, and drift
+    # along the loss's flat directions before that.
+    lr_start_steps: dict[str, int] = field(default_factory=dict)
     precision: str = "float32"        # "float32" or "mixed_bfloat16"
     seed: int = 0
     log_every: int = 50

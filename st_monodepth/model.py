@@ -46,15 +46,20 @@ import keras
 import numpy as np
 import tensorflow as tf
 
+from .geometry import rotation_matrix as _rotation_matrix
 from .config import ModelConfig, scaled_widths
 from .layers import MaxPoolWithArgmax, MaxUnpool
 
 __all__ = ["STMonoDepth", "build_model", "count_parameters", "forward_gflops",
-           "flops_breakdown", "architecture_plan", "profiled_flops", "ARCHS",
-           "PARAMETER_GROUPS"]
+           "flops_breakdown", "architecture_plan", "motion_feature_width", "profiled_flops",
+           "ARCHS", "MOTION_FEATURES", "PARAMETER_GROUPS"]
 
 ARCHS = ("combined", "separate")
-PARAMETER_GROUPS = ("encoder", "decoder", "translation", "rotation", "intrinsics", "pose_cnn")
+MOTION_FEATURES = ("flatten", "gap")
+# "motion_code" (the combined arch's optional 1x1 conv shared by the three FC groups) and
+# "pose_cnn" (separate) exist only when the model has them.
+PARAMETER_GROUPS = ("encoder", "decoder", "translation", "rotation", "intrinsics",
+                    "motion_code", "pose_cnn")
 _HEADS = ("translation", "rotation", "intrinsics")
 _HEAD_SIZES = {"translation": 3, "rotation": 3, "intrinsics": 4}
 _DISP_KERNEL = 3
@@ -198,10 +203,15 @@ class DepthDecoder(keras.layers.Layer):
     """
 
     def __init__(self, widths, kernels, num_scales: int, max_disparity: float, seeds: _Seeds,
-                 **kwargs):
+                 init_disparity: float = 0.02, **kwargs):
         super().__init__(**kwargs)
         self.widths, self.kernels = tuple(widths), tuple(kernels)
         self.num_scales, self.max_disparity = int(num_scales), float(max_disparity)
+        if not 0.0 < init_disparity < max_disparity:
+            raise ValueError(f"model.init_disparity={init_disparity} must lie in (0, "
+                             f"max_disparity={max_disparity})")
+        ratio = init_disparity / max_disparity
+        self.init_logit = float(np.log(ratio / (1.0 - ratio)))
         n = len(self.widths)
         self.out_widths = _decoder_out_widths(self.widths)
         reduce, expand, unpools = [], [], []
@@ -227,6 +237,7 @@ class DepthDecoder(keras.layers.Layer):
         self.heads = _keep(self, [keras.layers.Conv2D(
             2, _DISP_KERNEL, padding="same", dtype="float32",
             kernel_initializer=keras.initializers.GlorotUniform(seed=seeds()),
+            bias_initializer=keras.initializers.Constant(self.init_logit),
             name=f"disp{s}") for s in range(self.num_scales)])
         self.upsample = keras.layers.UpSampling2D(2, interpolation="nearest", name="disp_up")
 
@@ -346,11 +357,19 @@ class STMonoDepth(keras.Model):
         kernels = tuple(cfg.encoder_kernels[:n])
         self.encoder = DepthEncoder(widths, kernels, seeds, name="encoder")
         self.decoder = DepthDecoder(widths, kernels, cfg.num_scales, cfg.max_disparity, seeds,
-                                    name="decoder")
+                                    init_disparity=cfg.init_disparity, name="decoder")
         self.pose_cnn = None
         if cfg.arch == "separate":
             self.pose_cnn = PoseCNN(cfg.pose_cnn_widths, cfg.pose_cnn_kernels, seeds,
                                     name="pose_cnn")
+        if cfg.motion_features not in ("flatten", "gap"):
+            raise ValueError(f"model.motion_features must be 'flatten' or 'gap', got "
+                             f"{cfg.motion_features!r}")
+        self.motion_reduce = None
+        if cfg.arch == "combined" and cfg.motion_code_channels > 0:
+            self.motion_reduce = keras.layers.Conv2D(
+                cfg.motion_code_channels, 1, activation="relu", kernel_initializer=_he(seeds),
+                name="motion_code")
         self.init_intrinsics = _draw_initial_intrinsics(cfg, seed)   # fractions of W, H
         fx, fy, x0, y0 = self.init_intrinsics
         intr_bias = [*_softplus_inverse([fx, fy]), x0 - 0.5, y0 - 0.5]
@@ -379,14 +398,19 @@ class STMonoDepth(keras.Model):
             n = tf.shape(image_t)[0]
             latent, _ = self.encoder(keras.ops.concatenate([image_t, image_src], axis=0),
                                      with_indices=False, training=training)
-            code = keras.ops.mean(latent, axis=(1, 2))
+            code = self._motion_code(latent, training)
             features = keras.ops.concatenate([code[:n], code[n:]], axis=-1)
         else:
             pairs = keras.ops.concatenate([image_t, image_src], axis=-1)
             features = self.pose_cnn(pairs, training=training)
         return self._heads(features, height, width, training)
 
-    def call(self, left, training=None):
+    def call(self, left, training=None, src_offsets=None):
+        """``src_offsets`` (the data's frame offsets of the sources, e.g. ``(-1, 1)``): pairs
+        with a later source are fed to the motion heads in temporal order, (t', t), and the
+        predicted ``T_t_to_src`` is inverted. The heads then always predict motion forward
+        in time, so a constant-velocity bias is learnable; fed in the given order, the t-1 and
+        t+1 motions have opposite signs and the head's initial best guess is no motion."""
         if len(left.shape) != 5:
             raise ValueError(f"model input must be [B, F, H, W, 3], got shape {left.shape}")
         if left.shape[1] is not None and left.shape[1] < 2:
@@ -401,21 +425,60 @@ class STMonoDepth(keras.Model):
         disps = self.decoder(latent, skips, training=training)
         disp = [tf.reshape(d, [b, f, _dim(d, 1), _dim(d, 2), 2]) for d in disps]
 
+        later = [bool(o > 0) for o in src_offsets] if src_offsets is not None else [False] * s
+        if len(later) != s:
+            raise ValueError(f"{len(later)} src_offsets for {s} source frames")
+        swap = tf.reshape(tf.constant(later), [1, s, 1])
+
+        def ordered(x):
+            """[B, F, ...] per-frame values -> (current, previous) per pair, [B, S, ...]."""
+            target = tf.repeat(x[:, :1], s, axis=1)
+            src = x[:, 1:]
+            sw = tf.reshape(swap, [1, s] + [1] * (len(x.shape) - 2))
+            return tf.where(sw, src, target), tf.where(sw, target, src)
+
         if self.pose_cnn is None:
-            code = keras.ops.mean(latent, axis=(1, 2))                    # [B*F, C]
-            code = tf.reshape(code, [b, f, code.shape[-1]])
-            target = tf.repeat(code[:, :1], s, axis=1)                     # t for every t'
-            features = tf.reshape(keras.ops.concatenate([target, code[:, 1:]], axis=-1),
-                                  [-1, 2 * code.shape[-1]])                # [B*S, 2C]
+            code = self._motion_code(latent, training)                    # [B*F, D]
+            cur, prev = ordered(tf.reshape(code, [b, f, code.shape[-1]]))
+            features = tf.reshape(keras.ops.concatenate([cur, prev], axis=-1),
+                                  [-1, 2 * code.shape[-1]])                # [B*S, 2D]
         else:
-            target = tf.repeat(left[:, :1], s, axis=1)
-            pairs = keras.ops.concatenate([target, left[:, 1:]], axis=-1)  # [B, S, H, W, 6]
+            cur, prev = ordered(left)
+            pairs = keras.ops.concatenate([cur, prev], axis=-1)            # [B, S, H, W, 6]
             features = self.pose_cnn(tf.reshape(pairs, [-1, height, width, 6]),
                                      training=training)
         out = self._heads(features, height, width, training)
         out = {k: tf.reshape(v, [b, s, v.shape[-1]]) for k, v in out.items()}
+        if any(later):
+            # The heads predicted T_t_to_src for these pairs: invert (R, t) -> (R^T, -R^T t).
+            rot, trans = out["rotation"], out["translation"]
+            rot_t = tf.linalg.matrix_transpose(_rotation_matrix(rot))
+            inv_trans = -tf.linalg.matvec(rot_t, trans)
+            sw = tf.broadcast_to(swap, tf.shape(rot))
+            out["rotation"] = tf.where(sw, -rot, rot)
+            out["translation"] = tf.where(sw, inv_trans, trans)
         out["disp"] = disp
         return out
+
+    def _motion_code(self, latent, training):
+        """``[N, h, w, C]`` bottleneck -> ``[N, D]`` per-frame code for the FC groups."""
+        if self.motion_reduce is not None:
+            latent = self.motion_reduce(latent, training=training)
+        if self.cfg.motion_features == "gap":
+            return keras.ops.mean(latent, axis=(1, 2))
+        shape = latent.shape
+        if shape[1] is None or shape[2] is None:
+            raise ValueError("motion_features='flatten' needs static input sizes")
+        if (shape[1], shape[2]) != self._bottleneck_hw:
+            raise ValueError(f"the FC groups read a flattened {self._bottleneck_hw} bottleneck "
+                             f"(input {self.height}x{self.width}); got a {shape[1:3]} one: resize "
+                             "inputs to the training size (the exported model does)")
+        return keras.ops.reshape(latent, [-1, shape[1] * shape[2] * shape[3]])
+
+    @property
+    def _bottleneck_hw(self):
+        f = 2 ** self.cfg.num_blocks
+        return (self.height // f, self.width // f)
 
     def _heads(self, features, height, width, training):
         rot = self.rotation_head(features, training=training) * self.cfg.rotation_scale
@@ -448,6 +511,8 @@ class STMonoDepth(keras.Model):
                   "translation": list(self.translation_head.trainable_variables),
                   "rotation": list(self.rotation_head.trainable_variables),
                   "intrinsics": list(self.intrinsics_head.trainable_variables)}
+        if self.motion_reduce is not None:   # shared by the three FC groups: its own group
+            groups["motion_code"] = list(self.motion_reduce.trainable_variables)
         if self.pose_cnn is not None:
             groups["pose_cnn"] = list(self.pose_cnn.trainable_variables)
         return groups
@@ -468,11 +533,14 @@ class STMonoDepth(keras.Model):
         return model
 
     def build_variables(self) -> None:
-        """Create every variable with one forward pass of 1 sample x 2 frames at the smallest
-        valid size: no weight depends on the input size (convolutions, then global pooling),
-        and a 2^n x 2^n pass is much cheaper than one at the working resolution."""
-        side = 2 ** self.cfg.num_blocks
-        self(tf.zeros([1, 2, side, side, 3]), training=False)
+        """Create every variable with one forward pass of 1 sample x 2 frames. With global
+        pooling no weight depends on the input size and the smallest valid size (2^n x 2^n) is
+        enough; a flattened bottleneck fixes the FC input width, so the working size is used."""
+        if self.cfg.motion_features == "flatten" and self.pose_cnn is None:
+            h, w = self.height, self.width
+        else:
+            h = w = 2 ** self.cfg.num_blocks
+        self(tf.zeros([1, 2, h, w, 3]), training=False)
 
 
 def _draw_initial_intrinsics(cfg: ModelConfig, seed: int | None) -> tuple[float, ...]:
@@ -500,17 +568,24 @@ def build_model(cfg: ModelConfig, height: int, width: int, seed: int | None = 0)
 # --------------------------------------------------------------------------------------------
 def count_parameters(model: STMonoDepth) -> dict[str, int]:
     """Trainable parameters: ``total``, ``encoder``, ``decoder`` (with the disparity layers),
-    ``heads`` (the three FC groups) and ``pose_cnn`` (0 for ``combined``)."""
+    ``heads`` (the three FC groups *and* the combined arch's ``motion_code`` 1x1 conv, which
+    only they read), ``motion_code`` (that conv alone, already in ``heads``; 0 without it) and
+    ``pose_cnn`` (0 for ``combined``). ``total = encoder + decoder + heads + pose_cnn``.
+
+    The heads of a ``combined`` model with ``motion_features="flatten"`` depend on the size
+    the model was built for (their input is the flattened ``h_N x w_N`` bottleneck)."""
     size = lambda vs: int(sum(int(np.prod(v.shape)) for v in vs))
     groups = model.parameter_groups()
+    code = size(groups.get("motion_code", []))
     counts = {"encoder": size(groups["encoder"]), "decoder": size(groups["decoder"]),
-              "heads": sum(size(groups[h]) for h in _HEADS),
+              "heads": sum(size(groups[h]) for h in _HEADS) + code, "motion_code": code,
               "pose_cnn": size(groups.get("pose_cnn", []))}
     counts["total"] = size(model.trainable_variables)
     assert counts["total"] == counts["encoder"] + counts["decoder"] + counts["heads"] \
         + counts["pose_cnn"], "a trainable variable belongs to no parameter group"
     return {"total": counts["total"], **{k: counts[k] for k in
-                                          ("encoder", "decoder", "heads", "pose_cnn")}}
+                                          ("encoder", "decoder", "heads", "motion_code",
+                                           "pose_cnn")}}
 
 
 @dataclass(frozen=True)
@@ -544,8 +619,12 @@ def architecture_plan(cfg: ModelConfig, height: int, width: int) -> list[LayerSp
     """Every weight layer with its shapes, for one image (depth) and one pair (motion).
 
     Mirrors ``STMonoDepth``'s construction; tests check it against the built model's
-    parameter count and against tf.profiler's FLOP count."""
+    parameter count and against tf.profiler's FLOP count. Parts: ``encoder``, ``decoder``,
+    ``pose_cnn`` (separate), ``motion_code`` (combined with ``motion_code_channels > 0``: the
+    1x1 conv on one frame's bottleneck) and the three FC groups, whose first layer reads
+    ``motion_feature_width(cfg, height, width)`` features."""
     _validate(cfg, height, width)
+    _validate_motion(cfg)
     n = cfg.num_blocks
     widths = scaled_widths(cfg.encoder_widths, cfg.width_multiplier, n)
     kernels = cfg.encoder_kernels[:n]
@@ -579,9 +658,10 @@ def architecture_plan(cfg: ModelConfig, height: int, width: int) -> list[LayerSp
             out = (math.ceil(size[0] / 2), math.ceil(size[1] / 2))
             plan.append(LayerSpec("pose_cnn", f"conv{j}", "conv", k, cin, c, size, out))
             cin, size = c, out
-        features = cin
-    else:
-        features = 2 * widths[-1]
+    elif cfg.motion_code_channels > 0:
+        plan.append(LayerSpec("motion_code", "motion_code", "conv", 1, widths[-1],
+                              cfg.motion_code_channels, hw[n], hw[n]))
+    features = motion_feature_width(cfg, height, width)
     for head in _HEADS:
         d = features
         for j, u in enumerate(cfg.fc_units, start=1):
@@ -591,16 +671,52 @@ def architecture_plan(cfg: ModelConfig, height: int, width: int) -> list[LayerSp
     return plan
 
 
+def motion_feature_width(cfg: ModelConfig, height: int, width: int) -> int:
+    """Input width of the first layer of each FC group.
+
+    ``combined``: the two frames' codes concatenated, ``2 * h_N * w_N * C'`` for
+    ``motion_features="flatten"`` and ``2 * C'`` for ``"gap"``, with ``h_N x w_N`` the
+    bottleneck grid (``H / 2^N x W / 2^N``) and ``C' = motion_code_channels`` or ``C_N`` when
+    that is 0. ``separate``: the pose CNN's last width (it is spatially averaged; neither
+    motion option applies)."""
+    _validate(cfg, height, width)
+    _validate_motion(cfg)
+    if cfg.arch == "separate":
+        return int(cfg.pose_cnn_widths[-1])
+    n = cfg.num_blocks
+    channels = cfg.motion_code_channels or \
+        scaled_widths(cfg.encoder_widths, cfg.width_multiplier, n)[-1]
+    grid = (height // 2 ** n) * (width // 2 ** n) if cfg.motion_features == "flatten" else 1
+    return 2 * grid * channels
+
+
+def _validate_motion(cfg: ModelConfig) -> None:
+    if cfg.motion_features not in MOTION_FEATURES:
+        raise ValueError(f"model.motion_features must be one of {MOTION_FEATURES}, got "
+                         f"{cfg.motion_features!r}")
+    if int(cfg.motion_code_channels) < 0:
+        raise ValueError(f"model.motion_code_channels must be >= 0 (0 = keep the bottleneck's "
+                         f"channels), got {cfg.motion_code_channels}")
+
+
 def flops_breakdown(cfg: ModelConfig, height: int, width: int) -> dict[str, float]:
     """Forward GFLOPs (multiply-adds x 2 + bias adds; activations, pooling and unpooling are
     memory-bound and left out, about 1 %): ``encoder`` and ``decoder`` per image,
     ``pose_cnn`` and ``heads`` per (t, t') pair, ``depth_per_image`` = encoder + decoder and
     ``motion_per_pair`` = what a pair adds to ``call()`` on top of its frames' depth passes
     (heads, plus the pose CNN for ``separate``; ``motion()`` alone also re-runs the encoder
-    on both frames for ``combined``)."""
-    parts = {"encoder": 0, "decoder": 0, "pose_cnn": 0, "heads": 0}
+    on both frames for ``combined``).
+
+    ``heads`` includes ``motion_code``, the combined arch's 1x1 conv counted on both frames
+    of the pair as ``motion()`` runs it (``call()`` runs it once per frame, F times for
+    F - 1 pairs, so this slightly over-counts there: < 0.01 % of a sample)."""
+    parts = {"encoder": 0, "decoder": 0, "pose_cnn": 0, "heads": 0, "motion_code": 0}
     for spec in architecture_plan(cfg, height, width):
-        parts["heads" if spec.part in _HEADS else spec.part] += spec.flops
+        if spec.part == "motion_code":
+            parts["motion_code"] += 2 * spec.flops          # t and t'
+            parts["heads"] += 2 * spec.flops
+        else:
+            parts["heads" if spec.part in _HEADS else spec.part] += spec.flops
     g = {k: v / 1e9 for k, v in parts.items()}
     g["depth_per_image"] = g["encoder"] + g["decoder"]
     g["motion_per_pair"] = g["pose_cnn"] + g["heads"]

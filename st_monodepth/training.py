@@ -31,7 +31,8 @@ import keras
 from .config import Config, TrainConfig
 from . import losses as losses_lib
 
-PARAMETER_GROUPS = ("encoder", "decoder", "pose_cnn", "translation", "rotation", "intrinsics")
+PARAMETER_GROUPS = ("encoder", "decoder", "pose_cnn", "motion_code", "translation", "rotation",
+                    "intrinsics")
 INTRINSICS_NAMES = ("fx", "fy", "x0", "y0")
 
 
@@ -71,17 +72,19 @@ class LearningRate(keras.optimizers.schedules.LearningRateSchedule):
     """Linear warm-up, then constant / exponential / step decay, times a group multiplier."""
 
     def __init__(self, base: float, schedule: str = "constant", decay_rate: float = 0.5,
-                 decay_steps: int = 1, warmup_steps: int = 0, multiplier: float = 1.0):
+                 decay_steps: int = 1, warmup_steps: int = 0, multiplier: float = 1.0,
+                 start_step: int = 0):
         if schedule not in ("constant", "exponential", "step"):
             raise ValueError(f"train.lr_schedule must be constant, exponential or step, got {schedule!r}")
         self.base, self.schedule, self.decay_rate = float(base), schedule, float(decay_rate)
         self.decay_steps, self.warmup_steps = max(1, int(decay_steps)), int(warmup_steps)
-        self.multiplier = float(multiplier)
+        self.multiplier, self.start_step = float(multiplier), int(start_step)
 
     @classmethod
-    def from_train_config(cls, t: TrainConfig, multiplier: float = 1.0) -> "LearningRate":
+    def from_train_config(cls, t: TrainConfig, multiplier: float = 1.0,
+                          start_step: int = 0) -> "LearningRate":
         return cls(t.learning_rate, t.lr_schedule, t.lr_decay_rate, t.lr_decay_steps,
-                   t.warmup_steps, multiplier)
+                   t.warmup_steps, multiplier, start_step)
 
     def __call__(self, step):
         step = tf.cast(step, tf.float32)
@@ -92,6 +95,8 @@ class LearningRate(keras.optimizers.schedules.LearningRateSchedule):
             lr = lr * tf.pow(self.decay_rate, tf.floor(step / self.decay_steps))
         if self.warmup_steps > 0:
             lr = lr * tf.minimum(1.0, (step + 1.0) / self.warmup_steps)
+        if self.start_step > 0:
+            lr = lr * tf.cast(step >= self.start_step, tf.float32)
         return lr
 
     def get_config(self):
@@ -101,30 +106,31 @@ class LearningRate(keras.optimizers.schedules.LearningRateSchedule):
 
 
 def make_optimizers(model, t: TrainConfig) -> list[tuple[keras.optimizers.Optimizer, list]]:
-    """One Adam per distinct learning-rate multiplier.
+    """One Adam per distinct (learning-rate multiplier, start step) of the parameter groups.
 
     Adam is invariant to gradient scale, so a per-group learning rate cannot be had by scaling
-    gradients; groups that share a multiplier share an optimiser instead.
+    gradients; groups that share a setting share an optimiser instead.
     """
-    unknown = set(t.lr_multipliers) - set(PARAMETER_GROUPS)
-    if unknown:
-        raise ValueError(f"train.lr_multipliers has unknown group(s) {sorted(unknown)}; "
-                         f"groups are {list(PARAMETER_GROUPS)}")
-    by_mult: dict[float, list] = {}
+    for name, mapping in (("lr_multipliers", t.lr_multipliers), ("lr_start_steps", t.lr_start_steps)):
+        unknown = set(mapping) - set(PARAMETER_GROUPS)
+        if unknown:
+            raise ValueError(f"train.{name} has unknown group(s) {sorted(unknown)}; "
+                             f"groups are {list(PARAMETER_GROUPS)}")
+    by_setting: dict[tuple[float, int], list] = {}
     groups = model.parameter_groups()
     covered = set()
     for name, variables in groups.items():
-        m = float(t.lr_multipliers.get(name, 1.0))
-        by_mult.setdefault(m, []).extend(variables)
+        key = (float(t.lr_multipliers.get(name, 1.0)), int(t.lr_start_steps.get(name, 0)))
+        by_setting.setdefault(key, []).extend(variables)
         covered.update(id(v) for v in variables)
     rest = [v for v in model.trainable_variables if id(v) not in covered]
     if rest:
-        by_mult.setdefault(1.0, []).extend(rest)
+        by_setting.setdefault((1.0, 0), []).extend(rest)
     result = []
-    for m, variables in sorted(by_mult.items()):
+    for (m, start), variables in sorted(by_setting.items()):
         if m == 0.0:
             continue  # a frozen group
-        opt = keras.optimizers.Adam(learning_rate=LearningRate.from_train_config(t, m),
+        opt = keras.optimizers.Adam(learning_rate=LearningRate.from_train_config(t, m, start),
                                     beta_1=t.beta_1, beta_2=t.beta_2)
         opt.build(variables)
         result.append((opt, variables))
@@ -141,6 +147,15 @@ def temporal_weight_at(step: int, loss_cfg) -> float:
     if loss_cfg.temporal_ramp_steps <= 0:
         return 1.0
     return min(1.0, (step - loss_cfg.temporal_start_step + 1) / loss_cfg.temporal_ramp_steps)
+
+
+def _motion_stats(outputs) -> dict[str, tf.Tensor]:
+    """Batch RMS of the predicted rotation (rad) and translation (m): a cheap way to watch
+    the pose head wake up, since the intrinsics only converge once it predicts rotation."""
+    rot = tf.cast(outputs["rotation"], tf.float32)
+    trans = tf.cast(outputs["translation"], tf.float32)
+    return {"rotation_rms": tf.sqrt(tf.reduce_mean(tf.reduce_sum(rot ** 2, -1))),
+            "translation_rms": tf.sqrt(tf.reduce_mean(tf.reduce_sum(trans ** 2, -1)))}
 
 
 class TrainStep:
@@ -170,7 +185,8 @@ class TrainStep:
         ctx = tf.distribute.get_replica_context()
         n = tf.cast(ctx.num_replicas_in_sync, tf.float32)
         with tf.GradientTape() as tape:
-            outputs = self.model(batch["left"], training=True)
+            outputs = self.model(batch["left"], training=True,
+                                     src_offsets=self.cfg.data.src_offsets)
             loss, terms = losses_lib.total_loss(batch, outputs, self.cfg.loss, temporal_weight)
             scaled = loss / n
         grads = tape.gradient(scaled, self.variables)
@@ -187,6 +203,7 @@ class TrainStep:
         grads = [g / n for g in grads]
         intr = tf.reduce_mean(tf.cast(outputs["intrinsics"], tf.float32), axis=[0, 1])
         intr = ctx.all_reduce(tf.distribute.ReduceOp.SUM, intr) / n
+        terms = dict(terms, **_motion_stats(outputs))
         terms = {k: ctx.all_reduce(tf.distribute.ReduceOp.SUM, tf.cast(v, tf.float32)) / n
                  for k, v in terms.items()}
         terms["loss"] = mean_loss
@@ -219,7 +236,7 @@ def make_eval_step(model, cfg: Config):
     """Loss terms and mean predicted intrinsics on a batch, in inference mode."""
     @tf.function(jit_compile=False, reduce_retracing=True)
     def step(batch):
-        outputs = model(batch["left"], training=False)
+        outputs = model(batch["left"], training=False, src_offsets=cfg.data.src_offsets)
         _, terms = losses_lib.total_loss(batch, outputs, cfg.loss, 1.0)
         intr = tf.reduce_mean(tf.cast(outputs["intrinsics"], tf.float32), axis=[0, 1])
         return {k: tf.cast(v, tf.float32) for k, v in terms.items()}, intr

@@ -8,7 +8,8 @@ import tensorflow as tf
 
 from st_monodepth.config import Config, ModelConfig, scaled_widths
 from st_monodepth.model import (STMonoDepth, architecture_plan, build_model, count_parameters,
-                                flops_breakdown, forward_gflops, profiled_flops)
+                                flops_breakdown, forward_gflops, motion_feature_width,
+                                profiled_flops)
 
 H, W = 32, 64
 SMALL = ModelConfig(num_blocks=4, width_multiplier=0.25, fc_units=(32, 16))
@@ -65,34 +66,64 @@ def test_call_rejects_bad_inputs(models):
         m(tf.zeros([2, 32, 64, 3]))
 
 
+def _fc_input_width(cfg: ModelConfig, height: int, width: int) -> int:
+    """What the first layer of each combined FC group reads, from first principles:
+    2 frames x (h_N x w_N cells for "flatten", 1 for "gap") x C' channels."""
+    n = cfg.num_blocks
+    c = cfg.motion_code_channels or scaled_widths(cfg.encoder_widths, cfg.width_multiplier, n)[-1]
+    cells = (height // 2 ** n) * (width // 2 ** n) if cfg.motion_features == "flatten" else 1
+    return 2 * cells * c
+
+
+def _motion_code_params(cfg: ModelConfig) -> int:
+    c_n = scaled_widths(cfg.encoder_widths, cfg.width_multiplier, cfg.num_blocks)[-1]
+    c = cfg.motion_code_channels
+    return c_n * c + c if c else 0
+
+
+def _pose_cnn_params(cfg: ModelConfig) -> int:
+    cfg = dataclasses.replace(cfg, arch="separate")
+    return sum(s.params for s in architecture_plan(cfg, 128, 128) if s.part == "pose_cnn")
+
+
+def _expected_difference(cfg: ModelConfig, height: int, width: int) -> int:
+    """separate - combined = pose CNN - (FC input width difference) x fc_units[0] x 3
+    - the combined arch's motion_code conv."""
+    width_diff = _fc_input_width(cfg, height, width) - cfg.pose_cnn_widths[-1]
+    return _pose_cnn_params(cfg) - width_diff * cfg.fc_units[0] * 3 - _motion_code_params(cfg)
+
+
 def test_combined_is_smaller_by_exactly_the_shared_encoder(models):
-    """separate - combined = pose CNN - (FC input width difference) x first FC layer x 3.
+    """separate - combined = pose CNN - (FC input width difference) x first FC layer x 3
+    - motion_code conv.
 
     Everything else (depth net, FC layers after the first, all biases) is identical; the
-    first layer of each FC group reads 2*C_N pooled features (combined: t and t' bottlenecks)
-    or C_pose (separate: the pose CNN's pooled output)."""
-    def expected_difference(cfg):
-        c_n = scaled_widths(cfg.encoder_widths, cfg.width_multiplier, cfg.num_blocks)[-1]
-        width_diff = 2 * c_n - cfg.pose_cnn_widths[-1]
-        return count_pose_cnn(cfg) - width_diff * cfg.fc_units[0] * 3
-
-    def count_pose_cnn(cfg):
-        cfg = dataclasses.replace(cfg, arch="separate")
-        return sum(s.params for s in architecture_plan(cfg, 128, 128) if s.part == "pose_cnn")
-
+    first layer of each FC group reads 2*h_N*w_N*C' flattened features (combined, "flatten":
+    t and t' bottlenecks, C' = motion_code_channels or C_N), 2*C' ("gap") or C_pose
+    (separate: the pose CNN's pooled output)."""
     comb, sep = count_parameters(models["combined"]), count_parameters(models["separate"])
-    assert comb["pose_cnn"] == 0 and sep["pose_cnn"] == count_pose_cnn(small("separate"))
+    assert SMALL.motion_features == "flatten" and SMALL.motion_code_channels == 0
+    assert comb["pose_cnn"] == 0 and sep["pose_cnn"] == _pose_cnn_params(SMALL)
+    assert comb["motion_code"] == sep["motion_code"] == 0
     assert comb["encoder"] == sep["encoder"] and comb["decoder"] == sep["decoder"]
-    assert sep["total"] - comb["total"] == expected_difference(small("separate")) > 0
+    assert sep["total"] - comb["total"] == _expected_difference(SMALL, H, W) > 0
     # The same identity at the presets' sizes, from the plan (checked against built models
-    # in test_plan_matches_the_built_model).
+    # in test_plan_matches_the_built_model and test_motion_features): as configured, where
+    # combined must stay the smaller one, and for every motion option.
     for preset in ("paper", "cpu"):
         cfg = Config.load(preset)
-        totals = {arch: sum(s.params for s in architecture_plan(
-            dataclasses.replace(cfg.model, arch=arch), cfg.data.height, cfg.data.width))
-            for arch in ("combined", "separate")}
-        diff = totals["separate"] - totals["combined"]
-        assert diff == expected_difference(cfg.model) > 0, preset
+        h, w = cfg.data.height, cfg.data.width
+        variants = [cfg.model] + [
+            dataclasses.replace(cfg.model, motion_features=mf, motion_code_channels=c)
+            for mf in ("flatten", "gap") for c in (0, 32)]
+        for k, model_cfg in enumerate(variants):
+            totals = {arch: sum(s.params for s in architecture_plan(
+                dataclasses.replace(model_cfg, arch=arch), h, w))
+                for arch in ("combined", "separate")}
+            diff = totals["separate"] - totals["combined"]
+            assert diff == _expected_difference(model_cfg, h, w), (preset, model_cfg)
+            if k == 0:
+                assert diff > 0, f"{preset}: combined is not smaller than separate"
 
 
 @pytest.mark.parametrize("arch", ["combined", "separate"])
@@ -104,6 +135,69 @@ def test_plan_matches_the_built_model(models, arch):
         assert sum(s.params for s in plan if s.part == part) == counts[part]
 
 
+@pytest.mark.parametrize("features,channels", [("flatten", 0), ("flatten", 8), ("gap", 0),
+                                               ("gap", 8)])
+def test_motion_features(models, features, channels):
+    """Both motion options build, their FC groups read the expected width, the accounting
+    matches the built model, and the combined/separate identity holds for each."""
+    cfg = small("combined", motion_features=features, motion_code_channels=channels)
+    m = models["combined"] if (features, channels) == ("flatten", 0) else \
+        build_model(cfg, H, W, seed=0)
+    # 2 frames x 2x4 bottleneck cells (flatten) x C' (8, or C_N = 256 x 0.25 = 64).
+    expected = {("flatten", 0): 1024, ("flatten", 8): 128, ("gap", 0): 128, ("gap", 8): 16}
+    width = expected[(features, channels)]
+    assert width == _fc_input_width(cfg, H, W) == motion_feature_width(cfg, H, W)
+    for head in (m.translation_head, m.rotation_head, m.intrinsics_head):
+        assert head.hidden[0].kernel.shape == (width, SMALL.fc_units[0])
+    counts = count_parameters(m)
+    plan = architecture_plan(cfg, H, W)
+    assert sum(s.params for s in plan) == counts["total"] == m.count_params()
+    assert counts["motion_code"] == _motion_code_params(cfg) \
+        == sum(s.params for s in plan if s.part == "motion_code")
+    assert (m.motion_reduce is not None) == (channels > 0)
+    assert ("motion_code" in m.parameter_groups()) == (channels > 0)
+    sep = count_parameters(models["separate"])
+    assert sep["total"] - counts["total"] == _expected_difference(cfg, H, W)
+    # Eager motion() agrees with call().
+    x = _frames(2, 3, seed=4)
+    out, mo = m(x, training=False), m.motion(x[:, 0], x[:, 2])
+    for key in ("rotation", "translation", "intrinsics"):
+        np.testing.assert_allclose(mo[key], out[key][:, 1], rtol=1e-4, atol=1e-6)
+
+    # Other input sizes: depth() always works; the motion path only with "gap".
+    other = _frames(1, 2, seed=5, h=48, w=96)
+    assert [d.shape for d in m.depth(other[:, 0])][0] == (1, 48, 96, 2)
+    if features == "gap":
+        assert m.motion(other[:, 0], other[:, 1])["intrinsics"].shape == (1, 4)
+        assert m(other)["rotation"].shape == (1, 1, 3)
+    else:
+        msg = (r"flattened \(2, 4\) bottleneck \(input 32x64\); got a \(3, 6\) one: resize "
+               r"inputs to the training size")
+        with pytest.raises(ValueError, match=msg):
+            m.motion(other[:, 0], other[:, 1])
+        with pytest.raises(ValueError, match=msg):
+            m(other)
+        dynamic = tf.function(m.motion, jit_compile=False)
+        with pytest.raises(ValueError, match="static input sizes"):
+            dynamic.get_concrete_function(*[tf.TensorSpec([None, None, None, 3])] * 2)
+    if channels:
+        _assert_every_variable_gets_a_gradient(m)
+
+
+def test_flatten_heads_depend_on_the_build_size():
+    """With "gap" every weight is size-independent; with "flatten" the first FC layers grow
+    with the bottleneck grid (2x4 at 32x64, 4x4 at 64x64), by exactly the extra inputs."""
+    for features, channels in (("gap", 0), ("flatten", 8)):
+        cfg = small("combined", motion_features=features, motion_code_channels=channels,
+                    width_multiplier=0.125)
+        a = count_parameters(build_model(cfg, 32, 64))["total"]
+        b = count_parameters(build_model(cfg, 64, 64))["total"]
+        cells = 0 if features == "gap" else 4 * 4 - 2 * 4
+        assert b - a == 2 * cells * channels * cfg.fc_units[0] * 3 \
+            == (motion_feature_width(cfg, 64, 64) - motion_feature_width(cfg, 32, 64)) \
+            * cfg.fc_units[0] * 3
+
+
 def test_analytic_flops_match_tf_profiler(models):
     """forward_gflops counts convolutions and bias adds; tf.profiler on the traced depth()
     graph must agree exactly on those ops, and they must be ~all of its total."""
@@ -113,7 +207,18 @@ def test_analytic_flops_match_tf_profiler(models):
     assert conv_like / sum(counted.values()) > 0.99
     fb = flops_breakdown(small("separate"), H, W)
     assert fb["motion_per_pair"] > fb["heads"] > 0 and fb["pose_cnn"] > 0
+    assert fb["motion_code"] == 0
     assert flops_breakdown(small("combined"), H, W)["pose_cnn"] == 0
+    # The motion_code 1x1 conv (C_N = 64 -> 8 on the 2x4 bottleneck, t and t') is in "heads".
+    base = flops_breakdown(small("combined", motion_features="gap"), H, W)
+    coded = flops_breakdown(small("combined", motion_features="gap", motion_code_channels=8),
+                            H, W)
+    per_frame = 2 * 64 * 8 * (2 * 4) + 8 * (2 * 4)
+    assert coded["motion_code"] * 1e9 == pytest.approx(2 * per_frame, rel=1e-12)
+    fc_saved = 3 * 2 * (2 * 64 - 2 * 8) * SMALL.fc_units[0]   # narrower first FC layers
+    assert (coded["heads"] - base["heads"]) * 1e9 == pytest.approx(2 * per_frame - fc_saved,
+                                                                   rel=1e-9)
+    assert coded["motion_per_pair"] == coded["heads"]
 
 
 def test_parameter_groups_partition_the_variables(models):
@@ -148,7 +253,10 @@ def test_intrinsics_start_in_the_configured_ranges_and_depend_on_the_seed():
 
 @pytest.mark.parametrize("arch", ["combined", "separate"])
 def test_every_trainable_variable_gets_a_gradient(models, arch):
-    m = models[arch]
+    _assert_every_variable_gets_a_gradient(models[arch])
+
+
+def _assert_every_variable_gets_a_gradient(m):
     x = _frames(2, 3, seed=7)
     rng = np.random.default_rng(0)
     with tf.GradientTape() as tape:

@@ -37,11 +37,25 @@ def test_json_summary(tool, capsys, arch):
     assert ("pose_cnn" in out) == (arch == "separate")
     assert out["gflops_per_image"] == pytest.approx(forward_gflops(cfg.model, 32, 64), abs=1e-4)
     assert out["profiler_gflops_per_image"] == pytest.approx(out["gflops_per_image"], rel=0.01)
+    # cpu preset's motion features (default "flatten", all channels): 2 x (2x4 cells) x 64;
+    # the separate heads read the pose CNN's 256 pooled features.
+    assert out["fc_input_width"] == (2 * 8 * 64 if arch == "combined" else 256)
+    assert out["motion_features"] == ("flatten" if arch == "combined" else "pose_cnn+gap")
+    assert "motion_code" not in out
+
+
+def test_json_summary_with_motion_code(tool, capsys):
+    tool.main(["--arch", "combined", "--height", "32", "--width", "64", *SMALL,
+               "--set", "model.motion_code_channels=8", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert out["motion_code"] == 64 * 8 + 8                       # 1x1 conv C_N = 64 -> 8
+    assert out["fc_input_width"] == 2 * 8 * 8
+    assert out["params_total"] == out["encoder"] + out["decoder"] + out["heads"]  # code in heads
 
 
 def test_text_summary_and_size_error(tool, capsys):
     tool.main(["--arch", "combined", "--height", "32", "--width", "64", *SMALL])
     text = capsys.readouterr().out
-    assert "params_total" in text and "GFLOP per image" in text
+    assert "params_total" in text and "GFLOP per image" in text and "FC input" in text
     with pytest.raises(ValueError, match=r"width 72 is not divisible by 2\*\*num_blocks"):
         tool.main(["--height", "32", "--width", "72", *SMALL])

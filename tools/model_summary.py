@@ -6,7 +6,9 @@
 
 Parameters are counted on the built Keras model; FLOPs analytically from the layer shapes
 (--profile cross-checks them with tf.profiler on the traced depth graph). H and W default to
-the config's data.height / data.width.
+the config's data.height / data.width. ``heads`` includes the combined arch's ``motion_code``
+1x1 conv (also listed alone); ``fc_input_width`` is what the first layer of each FC group
+reads (with ``model.motion_features=flatten`` it depends on H and W).
 """
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ def summarise(cfg, arch: str | None, height: int | None, width: int | None,
               profile: bool = False) -> dict:
     """The summary dict (what --json prints)."""
     from st_monodepth.model import (build_model, count_parameters, flops_breakdown,
-                                    profiled_flops)
+                                    motion_feature_width, profiled_flops)
     if arch:
         cfg.model.arch = arch
     height = height or cfg.data.height
@@ -33,6 +35,12 @@ def summarise(cfg, arch: str | None, height: int | None, width: int | None,
            "decoder": params["decoder"], "heads": params["heads"]}
     if cfg.model.arch == "separate":
         out["pose_cnn"] = params["pose_cnn"]
+        out["motion_features"] = "pose_cnn+gap"
+    else:
+        out["motion_features"] = cfg.model.motion_features
+        if params["motion_code"]:
+            out["motion_code"] = params["motion_code"]      # included in heads
+    out["fc_input_width"] = motion_feature_width(cfg.model, height, width)
     out.update({"gflops_per_image": round(flops["depth_per_image"], 4),
                 "gflops_encoder": round(flops["encoder"], 4),
                 "gflops_decoder": round(flops["decoder"], 4),
@@ -64,6 +72,10 @@ def main(argv=None):
     for key in ("params_total", "encoder", "decoder", "pose_cnn", "heads"):
         if key in summary:
             print(f"  {key:<14} {summary[key]:>12,d} parameters")
+    if "motion_code" in summary:
+        print(f"  {'(motion_code)':<14} {summary['motion_code']:>12,d} parameters (in heads)")
+    print(f"  FC input       {summary['fc_input_width']:>12,d} features "
+          f"({summary['motion_features']})")
     print(f"  depth forward  {summary['gflops_per_image']:>12.3f} GFLOP per image "
           f"(encoder {summary['gflops_encoder']:.3f}, decoder {summary['gflops_decoder']:.3f})")
     print(f"  motion         {summary['gflops_motion_per_pair']:>12.3f} GFLOP per (t, t') pair")

@@ -1,6 +1,7 @@
 # A small configuration that learns visibly on a 2-core CPU in minutes (see README for the
 # figures it reaches). Tuned on the synthetic default data.
 data:
+  cache: data/cache
   height: 64
   width: 256
   src_offsets: [-1, 1]
@@ -11,6 +12,12 @@ model:
   width_multiplier: 0.5
   num_blocks: 6
   fc_units: [256, 256]
+  # Random initial intrinsics, drawn away from KITTI-like values so that convergence is
+  # visible (KITTI scaled: fx/W 0.58, fy/H 1.92, x0/W 0.49, y0/H 0.46).
+  init_fx_range: [0.72, 0.80]
+  init_fy_range: [2.2, 2.5]
+  init_x0_range: [0.55, 0.60]
+  init_y0_range: [0.55, 0.60]
 loss:
   num_scales: 4
 train:

@@ -11,6 +11,12 @@ model:
   width_multiplier: 1.0
   num_blocks: 7
   fc_units: [512, 512]
+  # The FC groups read the flattened 2x4 bottlenecks of t and t' (the spatial layout carries
+  # the rotation), reduced to 32 channels by a 1x1 conv: 2*2*4*32 = 512 inputs, 27.78 M
+  # parameters in all (paper: ~27.6 M; separate: 28.95 M). All 512 channels would be
+  # 8192 inputs and 39.6 M (docs/architecture.md, "Motion features and heads").
+  motion_features: flatten
+  motion_code_channels: 32
 loss:
   num_scales: 4
 train:

@@ -1,0 +1,233 @@
+"""Trainer: short runs, exact resume, interruption, the non-finite guard, distribution,
+gradients of the paper's loss, and a small overfitting check."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tensorflow as tf
+
+from st_monodepth import training
+from st_monodepth.config import Config
+from st_monodepth.data import kitti, pipeline
+from st_monodepth.data.synthetic import SyntheticConfig, generate
+from st_monodepth.losses import total_loss
+from st_monodepth.model import build_model
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = ["data.height=32", "data.width=128", "model.num_blocks=4", "model.width_multiplier=0.125",
+        "model.fc_units=[32, 32]", "model.pose_cnn_widths=[4, 8, 8, 16, 16, 16, 16]",
+        "loss.num_scales=3", "train.batch_size=2", "train.log_every=1", "train.val_every=0",
+        "train.checkpoint_every=4", "data.augment_color=true"]
+
+
+def tiny_config(*extra) -> Config:
+    return Config.load("cpu").override(TINY + list(extra))
+
+
+@pytest.fixture(scope="session")
+def synthetic_root(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("synthetic")
+    generate(out, SyntheticConfig(drives=3, frames=10, height=32, width=128, test_drives=1,
+                                  val_drives=1, seed=3), log=None)
+    return out
+
+
+def _trainer(cfg, root, run_dir, poison_step=None):
+    ds = kitti.RawDataset(root / "raw", kitti.read_split(root / "splits" / "train_files.txt"),
+                          cfg.data.src_offsets)
+
+    def train_data(skip):
+        data = pipeline.make_dataset(ds, cfg.data, cfg.train.batch_size, training=True,
+                                     seed=cfg.train.seed, repeat=True, skip_batches=skip)
+        if poison_step is None:
+            return data
+
+        def poison(i, batch):
+            bad = tf.equal(i + skip, poison_step - 1)
+            left = tf.where(bad, tf.fill(tf.shape(batch["left"]), np.nan), batch["left"])
+            return {**batch, "left": left}
+        return data.enumerate().map(poison)
+    return training.Trainer(cfg, run_dir, train_data)
+
+
+def test_short_run_writes_config_metrics_checkpoints(synthetic_root, tmp_path):
+    cfg = tiny_config()
+    result = _trainer(cfg, synthetic_root, tmp_path / "run").fit(steps=5, progress=False)
+    assert result.stopped == "completed" and result.step == 5
+    assert Config.load(tmp_path / "run" / "config.yaml") == cfg
+    records = training.read_jsonl(tmp_path / "run" / "metrics.jsonl")
+    assert [r["step"] for r in records] == [1, 2, 3, 4, 5]
+    for key in ("loss", "photometric_stereo", "temporal", "lr_consistency", "smoothness",
+                "lr", "fx", "fy", "x0", "y0"):
+        assert all(np.isfinite(r[key]) for r in records), key
+    assert tf.train.latest_checkpoint(str(tmp_path / "run" / "checkpoints")).endswith("ckpt-5")
+    assert list((tmp_path / "run" / "tensorboard").glob("events.*"))
+
+
+def test_resume_is_exact(synthetic_root, tmp_path):
+    cfg = tiny_config()
+    full = _trainer(cfg, synthetic_root, tmp_path / "full")
+    full.fit(steps=8, progress=False)
+    part = _trainer(cfg, synthetic_root, tmp_path / "part")
+    part.fit(steps=5, progress=False)           # checkpoint at 4 and 5
+    # Simulate a crash after step 5 was logged but only checkpoint 4 survived.
+    (tmp_path / "part" / "checkpoints" / "checkpoint").write_text(
+        'model_checkpoint_path: "ckpt-4"\nall_model_checkpoint_paths: "ckpt-4"\n')
+    resumed = _trainer(cfg, synthetic_root, tmp_path / "part")
+    result = resumed.fit(resume=True, steps=8, progress=False)
+    assert result.step == 8
+    a = training.read_jsonl(tmp_path / "full" / "metrics.jsonl")
+    b = training.read_jsonl(tmp_path / "part" / "metrics.jsonl")
+    assert [r["step"] for r in b] == list(range(1, 9))   # no gap, no repeat
+    np.testing.assert_allclose([r["loss"] for r in b], [r["loss"] for r in a], rtol=2e-4)
+    for va, vb in zip(full.model.weights, resumed.model.weights):
+        np.testing.assert_allclose(va.numpy(), vb.numpy(), rtol=1e-4, atol=1e-5)
+
+
+def test_signal_saves_a_checkpoint_and_stops(synthetic_root, tmp_path):
+    cfg = tiny_config("train.checkpoint_every=0")
+
+    def interrupt(record):
+        if record["step"] == 3:
+            os.kill(os.getpid(), signal.SIGINT)
+    result = _trainer(cfg, synthetic_root, tmp_path / "run").fit(steps=10, progress=False,
+                                                                 log_fn=interrupt)
+    assert result.stopped == "interrupted" and result.step == 3
+    assert tf.train.latest_checkpoint(str(tmp_path / "run" / "checkpoints")).endswith("ckpt-3")
+
+
+def test_nonfinite_loss_stops_and_keeps_last_good_checkpoint(synthetic_root, tmp_path):
+    cfg = tiny_config()
+    trainer = _trainer(cfg, synthetic_root, tmp_path / "run", poison_step=6)
+    with pytest.raises(training.NonFiniteLossError, match="step 6.*ckpt-4"):
+        trainer.fit(steps=10, progress=False)
+    assert all(np.all(np.isfinite(v.numpy())) for v in trainer.model.weights)
+    assert tf.train.latest_checkpoint(str(tmp_path / "run" / "checkpoints")).endswith("ckpt-4")
+
+
+def test_nonfinite_batch_can_be_skipped(synthetic_root, tmp_path):
+    cfg = tiny_config("train.on_nonfinite=skip")
+    trainer = _trainer(cfg, synthetic_root, tmp_path / "run", poison_step=3)
+    result = trainer.fit(steps=5, progress=False)
+    assert result.step == 5
+    records = training.read_jsonl(tmp_path / "run" / "metrics.jsonl")
+    assert [r.get("skipped_nonfinite", False) for r in records] == [False, False, True, False, False]
+    assert all(np.all(np.isfinite(v.numpy())) for v in trainer.model.weights)
+
+
+@pytest.mark.parametrize("arch", ["combined", "separate"])
+def test_every_variable_gets_a_gradient_from_the_paper_loss(synthetic_root, arch):
+    cfg = tiny_config(f"model.arch={arch}")
+    ds = kitti.RawDataset(synthetic_root / "raw", synthetic_root / "splits" / "train_files.txt",
+                          cfg.data.src_offsets)
+    batch = next(iter(pipeline.make_dataset(ds, cfg.data, 2, training=False, repeat=False)))
+    model = build_model(cfg.model, cfg.data.height, cfg.data.width, seed=1)
+    with tf.GradientTape() as tape:
+        loss, _ = total_loss(batch, model(batch["left"], training=True), cfg.loss)
+    grads = tape.gradient(loss, model.trainable_variables)
+    dead = [v.path for v, g in zip(model.trainable_variables, grads)
+            if g is None or not np.any(g.numpy() != 0)]
+    assert not dead, f"variables without gradient: {dead}"
+
+
+def test_mirrored_step_equals_single_device_step(synthetic_root, tmp_path):
+    """Two logical CPUs must be configured before TF starts, hence the subprocess."""
+    script = textwrap.dedent(f"""
+        import sys, numpy as np, tensorflow as tf
+        cpu = tf.config.list_physical_devices("CPU")[0]
+        tf.config.set_logical_device_configuration(cpu, [tf.config.LogicalDeviceConfiguration()] * 2)
+        sys.path.insert(0, {str(REPO)!r}); sys.path.insert(0, {str(REPO / 'tests')!r})
+        from test_training import tiny_config
+        from st_monodepth import training
+        from st_monodepth.data import kitti, pipeline
+        from st_monodepth.model import build_model
+        cfg = tiny_config("train.clip_global_norm=1.0")
+        root = {str(synthetic_root)!r}
+        ds = kitti.RawDataset(root + "/raw", root + "/splits/train_files.txt", cfg.data.src_offsets)
+        data = pipeline.make_dataset(ds, cfg.data, 2, training=False, repeat=False)
+        batch = next(iter(data))
+        out = {{}}
+        for name in ("default", "mirrored"):
+            strategy = training.make_strategy(name)
+            with strategy.scope():
+                model = build_model(cfg.model, cfg.data.height, cfg.data.width, seed=7)
+                opts = training.make_optimizers(model, cfg.train)
+            step = training.TrainStep(model, opts, cfg, strategy)
+            dist = next(iter(strategy.experimental_distribute_dataset(data)))
+            terms, _, ok = step(dist, 1.0)
+            out[name] = (float(terms["loss"]), [v.numpy() for v in model.trainable_variables],
+                         strategy.num_replicas_in_sync)
+        (l1, w1, n1), (l2, w2, n2) = out["default"], out["mirrored"]
+        assert (n1, n2) == (1, 2), (n1, n2)
+        assert abs(l1 - l2) <= 1e-4 * max(1.0, abs(l1)), (l1, l2)
+        err = max(float(np.max(np.abs(a - b))) for a, b in zip(w1, w2))
+        # Adam's first step is ~lr * sign(g), so round-off in near-zero gradients shows up
+        # at the 1e-5 level; 1e-4 is a tenth of one step.
+        assert err < 1e-4, err
+        print("OK", l1, l2, err)
+    """)
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "TF_CPP_MIN_LOG_LEVEL": "2"})
+    assert r.returncode == 0 and "OK" in r.stdout, r.stdout[-2000:] + r.stderr[-4000:]
+
+
+def test_learning_rate_schedule():
+    lr = training.LearningRate(1e-3, "exponential", 0.5, 100, warmup_steps=10, multiplier=2.0)
+    assert float(lr(0)) == pytest.approx(2e-3 * 0.1)
+    assert float(lr(9)) == pytest.approx(2e-3 * 0.5 ** 0.09, rel=1e-5)
+    assert float(lr(100)) == pytest.approx(1e-3)
+    step = training.LearningRate(1e-3, "step", 0.1, 50)
+    assert float(step(49)) == pytest.approx(1e-3) and float(step(50)) == pytest.approx(1e-4)
+
+
+def test_temporal_warmup_weight():
+    cfg = Config().override(["loss.temporal_start_step=10", "loss.temporal_ramp_steps=5"])
+    w = [training.temporal_weight_at(s, cfg.loss) for s in (0, 9, 10, 12, 14, 100)]
+    assert w == [0.0, 0.0, 0.2, 0.6, 1.0, 1.0]
+
+
+def test_unknown_lr_group_is_rejected():
+    cfg = tiny_config("train.lr_multipliers={decoderr: 2.0}")
+    model = build_model(cfg.model, cfg.data.height, cfg.data.width)
+    with pytest.raises(ValueError, match="decoderr"):
+        training.make_optimizers(model, cfg.train)
+
+
+@pytest.mark.slow
+def test_overfits_one_sample_and_disparity_moves_to_truth(synthetic_root, tmp_path):
+    """A few hundred steps on one stereo+temporal sample: the loss falls substantially and the
+    predicted disparity approaches the ground truth rendered with the scene."""
+    cfg = tiny_config("train.learning_rate=1e-3", "data.augment_color=false")
+    ds = kitti.RawDataset(synthetic_root / "raw", synthetic_root / "splits" / "train_files.txt",
+                          cfg.data.src_offsets)
+    ds.samples = ds.samples[:1]
+    sample = ds.samples[0]
+    batch = next(iter(pipeline.make_dataset(ds, cfg.data, 1, training=False, repeat=False)))
+    gt_path = (synthetic_root / "gt" / sample.entry.drive / "depth" / f"{sample.entry.frame:010d}.png")
+    import cv2
+    gt_depth = cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED).astype(np.float32) / 256.0
+    fx = sample.calib.intrinsics_at(cfg.data.width, cfg.data.height)[0]
+    valid = (gt_depth > 0) & (gt_depth < 60)
+    gt_disp = np.where(valid, sample.baseline_m * fx / np.maximum(gt_depth, 1e-3) / cfg.data.width, 0)
+
+    model = build_model(cfg.model, cfg.data.height, cfg.data.width, seed=0)
+    opts = training.make_optimizers(model, cfg.train)
+    step = training.TrainStep(model, opts, cfg, tf.distribute.get_strategy())
+
+    def disp_error():
+        d = model.depth(batch["left"][:, 0])[0].numpy()[0, ..., 0]
+        return float(np.mean(np.abs(d - gt_disp)[valid]) / np.mean(gt_disp[valid]))
+
+    err0 = disp_error()
+    losses = [float(step(batch, 1.0)[0]["loss"]) for _ in range(300)]
+    err1 = disp_error()
+    assert np.mean(losses[-10:]) < 0.6 * np.mean(losses[:5]), (losses[:5], losses[-10:])
+    assert err1 < 0.5 * err0 and err1 < 0.35, (err0, err1)
