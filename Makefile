@@ -50,7 +50,11 @@ intrinsics-study: $(STAMP)
 loss-curves: $(STAMP)
 	$(PY) experiments/loss_curves.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW))
 
-experiments: table1 table2 intrinsics-study loss-curves
+## Qualitative depth figure (paper Fig. 4 analogue) from the Table I model.
+figures: $(STAMP)
+	$(PY) experiments/figures.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW))
+
+experiments: table1 table2 intrinsics-study loss-curves figures
 
 clean:
 	rm -rf runs results .pytest_cache

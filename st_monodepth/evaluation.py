@@ -576,6 +576,35 @@ _TRAJECTORY_DEFINITIONS = (
     "std over {n_snippets} snippets; m; independent of the global alignment).")
 
 
+def _aligned_paths(gt_poses, pred_poses, align: str):
+    if align not in ("se3", "sim3", "none"):
+        raise ValueError(f"align must be 'se3', 'sim3' or 'none', got {align!r}")
+    gt = _sanitize_rotations(_as_pose_array(gt_poses, "gt_poses"))
+    # Predictions are always projected: rotations that pass evo's SO(3) test one by one can
+    # still fail it after the products taken in alignment and in the error E = inv(P_gt) P.
+    pred = _as_pose_array(pred_poses, "pred_poses").copy()
+    pred[:, :3, :3] = _nearest_rotation(pred[:, :3, :3])
+    if gt.shape != pred.shape:
+        raise ValueError(f"gt_poses {gt.shape} and pred_poses {pred.shape} differ")
+    traj_ref = PosePath3D(poses_se3=list(gt))
+    traj_est = PosePath3D(poses_se3=list(pred.copy()))
+    scale = 1.0
+    if align != "none":
+        try:
+            _, _, scale = traj_est.align(traj_ref, correct_scale=(align == "sim3"))
+        except evo_geometry.GeometryException as exc:
+            raise ValueError(f"Umeyama alignment failed ({exc}); use align='none' or "
+                             "ATE-5 for short or straight trajectories") from exc
+    return gt, pred, traj_ref, traj_est, float(scale)
+
+
+def align_trajectory(gt_poses: np.ndarray, pred_poses: np.ndarray,
+                     align: str = "se3") -> np.ndarray:
+    """``pred_poses`` ``[N, 4, 4]`` mapped onto ``gt_poses`` by the same Umeyama fit that
+    :func:`trajectory_metrics` scores (for plots)."""
+    return np.asarray(_aligned_paths(gt_poses, pred_poses, align)[3].poses_se3)
+
+
 def trajectory_metrics(gt_poses: np.ndarray, pred_poses: np.ndarray, align: str = "se3",
                        ate5_chaining: str = "monodepth2") -> dict[str, Any]:
     """Absolute trajectory errors of a full sequence, via evo.
@@ -597,22 +626,7 @@ def trajectory_metrics(gt_poses: np.ndarray, pred_poses: np.ndarray, align: str 
         ValueError: if Umeyama alignment is degenerate (fewer than 3 poses or collinear
             positions); use ``align="none"`` or ATE-5 for such snippets.
     """
-    if align not in ("se3", "sim3", "none"):
-        raise ValueError(f"align must be 'se3', 'sim3' or 'none', got {align!r}")
-    gt = _sanitize_rotations(_as_pose_array(gt_poses, "gt_poses"))
-    pred = _sanitize_rotations(_as_pose_array(pred_poses, "pred_poses"))
-    if gt.shape != pred.shape:
-        raise ValueError(f"gt_poses {gt.shape} and pred_poses {pred.shape} differ")
-
-    traj_ref = PosePath3D(poses_se3=list(gt))
-    traj_est = PosePath3D(poses_se3=list(pred.copy()))
-    scale = 1.0
-    if align != "none":
-        try:
-            _, _, scale = traj_est.align(traj_ref, correct_scale=(align == "sim3"))
-        except evo_geometry.GeometryException as exc:
-            raise ValueError(f"Umeyama alignment failed ({exc}); use align='none' or "
-                             "ATE-5 for short or straight trajectories") from exc
+    gt, pred, traj_ref, traj_est, scale = _aligned_paths(gt_poses, pred_poses, align)
 
     stats = {}
     for key, relation in (("t_ate", evo_metrics.PoseRelation.translation_part),

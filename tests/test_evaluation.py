@@ -278,6 +278,23 @@ def test_slightly_non_orthonormal_rotations_are_accepted():
     assert m["r_ate"] < 1e-6 and m["t_ate"] < 1e-9
 
 
+def test_chained_float32_rotations_near_evo_tolerance_are_accepted():
+    # Each step passes evo's SO(3) test on its own, but products of 150 of them (and of the
+    # alignment) do not: a demo run failed this way before predictions were projected.
+    rng = np.random.default_rng(3)
+    steps = np.stack([_se3(lie.so3_exp(rng.normal(0, 0.02, 3)), rng.normal(0, 1, 3))
+                      for _ in range(150)])
+    noisy = steps.astype(np.float32).astype(np.float64)
+    noisy[:, :3, :3] *= 1.0 + 5e-6
+    gt = ev.chain_relative_poses(steps)
+    pred = ev.chain_relative_poses(noisy)
+    m = ev.trajectory_metrics(gt, pred, align="se3")
+    assert m["r_ate"] < 1e-3 and np.isfinite(m["t_ate"])
+    aligned = ev.align_trajectory(gt, pred)
+    assert aligned.shape == gt.shape
+    np.testing.assert_allclose(aligned[:, :3, 3], gt[:, :3, 3], atol=0.5)
+
+
 def test_degenerate_alignment_raises():
     straight = np.stack([_se3(np.eye(3), [0, 0, k]) for k in range(5)])
     with pytest.raises(ValueError, match="Umeyama"):

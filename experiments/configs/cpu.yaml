@@ -12,6 +12,10 @@ model:
   width_multiplier: 0.5
   num_blocks: 6
   fc_units: [256, 256]
+  # The pose must reach ~1 m and a few 1e-2 rad per frame; these output scales let the FC
+  # groups get there in a few hundred Adam steps.
+  translation_scale: 1.0
+  rotation_scale: 0.05
   # Random initial intrinsics, drawn away from KITTI-like values so that convergence is
   # visible (KITTI scaled: fx/W 0.58, fy/H 1.92, x0/W 0.49, y0/H 0.46).
   init_fx_range: [0.72, 0.80]
@@ -22,9 +26,13 @@ loss:
   num_scales: 4
 train:
   batch_size: 4
-  steps: 3000
+  steps: 2500
   learning_rate: 0.001
   lr_schedule: constant
+  # Intrinsics frozen while depth and pose settle (they drift along the loss's flat
+  # directions before the pose head predicts rotation), then learned 5x faster.
+  lr_start_steps: {intrinsics: 500}
+  lr_multipliers: {intrinsics: 5.0}
   log_every: 25
   val_every: 250
   checkpoint_every: 500

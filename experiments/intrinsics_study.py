@@ -1,0 +1,269 @@
+#!/usr/bin/env python3
+"""Table III (learned camera intrinsics): train N independent models, each on a different
+sequence of one calibration, from random initial intrinsics, and compare what they learn
+with the ground truth, next to the paper's published numbers.
+
+    python experiments/intrinsics_study.py [--scale cpu|paper] [--runs N] [--steps N]
+        [--set section.key=value] [--kitti-raw DIR [--date 2011_09_28] [--drives D ...]]
+
+Sequences: synthetic - the training drives of the synthetic dataset (one rig, one date; if it
+has fewer than N, a dataset with N training drives is generated next to it); KITTI - the
+drives of ``--date`` (default 2011_09_28, the paper's choice) found under ``--kitti-raw``, or
+``--drives``. Model i trains on all frames of sequence i that have both neighbours (a split
+file written under the runs folder), with ``train.seed = seed + i``, which also draws its
+random initial intrinsics. Each model is then evaluated on its own sequence (the paper
+reports the intrinsics "regressed during training") with ``protocols.evaluate_intrinsics``:
+the mean prediction over the sequence's (t, t-1) pairs at the training resolution vs the
+calibration scaled to it. The per-sequence observability bound (eq. 9) uses the GT rotations
+of the pairs when the data has poses (synthetic ``gt/DRIVE/poses.txt``), otherwise the
+predicted ones (KITTI raw has no poses here; the output says which).
+
+Writes ``results/table3.md``, ``.csv`` (one row per run plus the aggregate and the published
+rows), ``.tex`` and ``.json``.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import _common as C  # noqa: E402
+import paper_results as P  # noqa: E402
+
+NAMES = ("fx", "fy", "x0", "y0")
+CSV_COLUMNS = ["source", "row", "drive", "seed", "steps", "init_fx", "init_fy", "init_x0",
+               "init_y0", "fx", "fy", "x0", "y0", "fx_std", "fy_std", "x0_std", "y0_std",
+               "gt_fx", "gt_fy", "gt_x0", "gt_y0", "r_y_rms", "r_x_rms", "bound_fx", "bound_fy",
+               "fx_observable", "fy_observable", "bound_rotations", "resolution", "n_pairs"]
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    C.add_common_args(p, runs=True)
+    p.add_argument("--date", default="2011_09_28", help="KITTI date folder (default 2011_09_28)")
+    p.add_argument("--drives", nargs="+", help="KITTI drive folders to use (default: the first "
+                   "--runs drives of --date)")
+    p.add_argument("--max-pairs", type=int, help="evaluate on at most N pairs per sequence")
+    args = p.parse_args(argv)
+    if args.run is not None:
+        p.error("--run does not apply: the study trains one model per sequence")
+    return args
+
+
+def _frames_of(raw_root: Path, date: str, drive: str) -> list[int]:
+    folder = raw_root / date / drive / "image_02" / "data"
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder} does not exist")
+    return sorted(int(p.stem) for p in folder.iterdir()
+                  if p.suffix.lower() in (".png", ".jpg", ".jpeg") and p.stem.isdigit())
+
+
+def sequences(args, data: C.Data, n: int, log=print) -> tuple[C.Data, str, list[str]]:
+    """(data, date, drives) of the study; may generate a synthetic dataset with more drives."""
+    if data.kind == "synthetic":
+        drives = data.train_drives()
+        if len(drives) < n:
+            if args.synthetic is not None:
+                raise ValueError(f"--synthetic {args.synthetic} has {len(drives)} training "
+                                 f"drives; --runs {n} needs as many")
+            base = C.default_synthetic(args.scale)
+            cfg = dataclasses.replace(base, drives=n + base.test_drives + base.val_drives)
+            root = C.ensure_synthetic(args.scale, args.data_root, cfg,
+                                      name=f"synthetic_{args.scale}_drives{cfg.drives}", log=log)
+            args = copy.copy(args)
+            args.synthetic = root
+            data = C.resolve_data(args, log=log)
+            drives = data.train_drives()
+        return data, data.meta["date"], drives[:n]
+    if data.raw_root is None:
+        raise ValueError("the intrinsics study on KITTI needs --kitti-raw")
+    date_dir = data.raw_root / args.date
+    if args.drives:
+        drives = list(args.drives)
+    else:
+        if not date_dir.is_dir():
+            raise FileNotFoundError(f"{date_dir} does not exist (pass --date or --drives)")
+        drives = sorted(p.name for p in date_dir.iterdir() if p.is_dir() and
+                        (p / "image_02" / "data").is_dir() and (p / "image_03" / "data").is_dir())
+        if len(drives) < n:
+            log(f"only {len(drives)} drives of {args.date} found under {data.raw_root}; "
+                f"using all of them instead of {n}")
+        drives = drives[:n]
+    if not drives:
+        raise FileNotFoundError(f"no drives with image_02 and image_03 under {date_dir}")
+    return data, args.date, drives
+
+
+def write_drive_split(path: Path, date: str, drive: str, frames: list[int]) -> Path:
+    """Every frame with both temporal neighbours (t-1, t+1), left camera."""
+    have = set(frames)
+    lines = [f"{date}/{drive} {f:010d} l\n" for f in frames if f - 1 in have and f + 1 in have]
+    if not lines:
+        raise ValueError(f"{drive} has no frame with both neighbours")
+    return C.write_text(path, "".join(lines))
+
+
+def initial_intrinsics(cfg) -> list[float] | None:
+    """The random initial (fx, fy, x0, y0) in pixels that the model of ``cfg`` starts from
+    (the draw build_model makes from train.seed)."""
+    from st_monodepth import model as model_lib
+    draw = getattr(model_lib, "_draw_initial_intrinsics", None)
+    if draw is None:
+        return None
+    fx, fy, x0, y0 = draw(cfg.model, cfg.train.seed)
+    w, h = cfg.data.width, cfg.data.height
+    return [fx * w, fy * h, x0 * w, y0 * h]
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    C.quiet_tensorflow()
+    base_cfg = C.load_config(args)
+    n = int(C.scale_default(args, "intrinsics_runs", args.runs))
+    if n < 1:
+        raise ValueError("--runs must be >= 1")
+    data = C.resolve_data(args, need_test=False)
+    data, date, drives = sequences(args, data, n)
+
+    import numpy as np
+    from st_monodepth import evaluation, protocols
+    from st_monodepth.data import kitti
+    from st_monodepth.export import load_predictor
+
+    split_dir = args.runs_dir / args.scale / data.kind / "intrinsics_splits"
+    per_run, learned = [], []
+    gt = None
+    runs = []
+    for i, drive in enumerate(drives):
+        frames = (list(range(int(data.meta["config"]["frames"]))) if data.kind == "synthetic"
+                  else _frames_of(data.raw_root, date, drive))
+        split = write_drive_split(split_dir / f"{drive}.txt", date, drive, frames)
+        cfg = copy.deepcopy(base_cfg)
+        cfg.train.seed = base_cfg.train.seed + i
+        run = C.train_or_reuse(C.run_dir_for(args, data, cfg, f"intrinsics-{drive}", split),
+                               cfg, data.raw_root, split, None, data.fingerprint,
+                               progress=not args.no_progress)
+        runs.append(run)
+        predictor, meta = load_predictor(run=run.run_dir)
+        entries = kitti.read_split(split)
+        rotations = None
+        poses = data.gt_poses(drive) if data.kind == "synthetic" else None
+        if poses is not None:
+            rel = evaluation.relative_poses_from_absolute(poses)
+            idx = [e.frame - 1 for e in entries if 1 <= e.frame <= len(rel)]
+            rotations = rel[idx, :3, :3]
+        rep = protocols.evaluate_intrinsics(predictor, meta, data.raw_root, entries,
+                                            gt_rotations=rotations, max_pairs=args.max_pairs)
+        k = [rep[nm]["learned"] for nm in NAMES]
+        g = [rep[nm]["gt"] for nm in NAMES]
+        if gt is not None and not np.allclose(gt, g, rtol=1e-4):
+            raise ValueError(f"{drive} has another calibration ({g}) than the first sequence "
+                             f"({gt}); the study needs one calibration")
+        gt = g
+        learned.append(k)
+        init = initial_intrinsics(cfg)
+        per_run.append({
+            "source": C.training_label(data, args.scale, run), "row": "run",
+            "drive": drive, "seed": cfg.train.seed, "steps": run.steps,
+            **{f"init_{nm}": (init[j] if init else None) for j, nm in enumerate(NAMES)},
+            **{nm: k[j] for j, nm in enumerate(NAMES)},
+            **{f"gt_{nm}": g[j] for j, nm in enumerate(NAMES)},
+            "r_y_rms": rep["fx"]["r_rad"], "r_x_rms": rep["fy"]["r_rad"],
+            "bound_fx": rep["fx"]["bound_px"], "bound_fy": rep["fy"]["bound_px"],
+            "fx_observable": rep["fx"]["observable"], "fy_observable": rep["fy"]["observable"],
+            "bound_rotations": rep["bound_rotation_source"], "resolution": rep["resolution"],
+            "n_pairs": rep["n_pairs"], "report": rep,
+        })
+
+    agg = evaluation.intrinsics_report(np.asarray(learned), gt)
+    res = per_run[0]["resolution"]
+    label = f"this implementation, {data.short} ({args.scale} scale, {runs[0].steps} steps)"
+    main_rows = []
+    for nm in NAMES:
+        pm, ps, pg = P.TABLE3[nm]
+        a = agg[nm]
+        main_rows.append({
+            "parameter": P.TABLE3_NAMES[nm],
+            "ours": C.fmt_pm(a["learned"], a["learned_std"] if len(learned) > 1 else None, ".1f"),
+            "ours_gt": a["gt"], "ours_err": a["rel_error"] * 100,
+            "paper": C.fmt_pm(pm, ps, ".1f"), "paper_gt": pg,
+            "paper_err": abs(pm - pg) / pg * 100})
+    w, h = P.TABLE3_RESOLUTION
+    main_cols = ["parameter", "ours", "ours_gt", "ours_err", "paper", "paper_gt", "paper_err"]
+    main_headers = ["Camera parameter", f"Learned, ours ({res})", f"GT ({res})",
+                    "error %", f"Learned, published ({w}x{h})", f"GT ({w}x{h})",
+                    "error % (from published)"]
+    seq_cols = ["drive", "seed", "init", "learned", "r_y_rms", "bound_fx", "fx_observable",
+                "r_x_rms", "bound_fy", "fy_observable"]
+    seq_headers = ["Sequence", "seed", "initial fx, fy, x0, y0", "learned fx, fy, x0, y0",
+                   "r_y RMS (rad)", "δfx bound (px)", "fx observable (<5 %)",
+                   "r_x RMS (rad)", "δfy bound (px)", "fy observable (<5 %)"]
+    seq_rows = []
+    for r in per_run:
+        init = ", ".join("-" if r[f"init_{nm}"] is None else f"{r[f'init_{nm}']:.1f}"
+                         for nm in NAMES)
+        seq_rows.append({**r, "init": init,
+                         "learned": ", ".join(f"{r[nm]:.1f}" for nm in NAMES)})
+
+    report = C.Report("Table III - learned camera intrinsics")
+    report.protocol = [
+        f"data: {data.description()}",
+        f"sequences: {len(drives)} drives of {date} sharing one calibration: "
+        + ", ".join(drives),
+        f"scale: {args.scale} (preset experiments/configs/{args.scale}.yaml); model: "
+        f"{C.describe_config(base_cfg)}; {len(drives)} independent runs, train.seed "
+        f"{base_cfg.train.seed}..{base_cfg.train.seed + len(drives) - 1} (random initial "
+        "intrinsics drawn from the seed)",
+        *(f"run: {r.describe()}" for r in runs),
+        f"learned = mean prediction over the training sequence's (t, t-1) pairs, pixels at "
+        f"the training resolution {res}; GT = the calibration scaled to {res}; mean ± std "
+        "(sample std, ddof=1) over the runs; error % = |mean learned - GT| / GT",
+        "observability bound (eq. 9): δfx < 2 fx² / (w² r_y), δfy < 2 fy² / (h² r_x) with "
+        "the RMS per-pair yaw r_y and pitch r_x of the sequence, from "
+        f"{per_run[0]['bound_rotations']}; observable when the bound is below 5 % of the GT "
+        "value",
+        f"published rows ({P.TABLE3_SOURCE}): {P.PAPER}, Table III - {P.TABLE3_RUNS} models "
+        f"on ten 2011_09_28 sequences, image_02, pixels at {w}x{h}; the published 'error %' "
+        "column is computed here from the published mean and GT",
+    ]
+    report.add("Table III (mean ± std over runs)", evaluation.format_markdown_table(
+        main_rows, main_cols, {"ours_gt": ".1f", "paper_gt": ".1f", "ours_err": ".1f",
+                               "paper_err": ".1f"}, main_headers))
+    report.add("Per sequence (this implementation)", evaluation.format_markdown_table(
+        seq_rows, seq_cols, {"r_y_rms": ".2e", "r_x_rms": ".2e", "bound_fx": ".4g",
+                             "bound_fy": ".4g"}, seq_headers))
+
+    results = args.results
+    csv_rows = [{k: v for k, v in r.items() if k != "report"} for r in per_run]
+    csv_rows.append({"source": label, "row": "mean_std", "steps": runs[0].steps,
+                     **{nm: agg[nm]["learned"] for nm in NAMES},
+                     **{f"{nm}_std": agg[nm]["learned_std"] for nm in NAMES},
+                     **{f"gt_{nm}": agg[nm]["gt"] for nm in NAMES}, "resolution": res})
+    csv_rows.append({"source": P.TABLE3_SOURCE, "row": "mean_std",
+                     **{nm: P.TABLE3[nm][0] for nm in NAMES},
+                     **{f"{nm}_std": P.TABLE3[nm][1] for nm in NAMES},
+                     **{f"gt_{nm}": P.TABLE3[nm][2] for nm in NAMES},
+                     "resolution": f"{w}x{h}"})
+    csv_path = results / "table3.csv"
+    evaluation.write_csv(csv_path, csv_rows, CSV_COLUMNS)
+    tex = evaluation.format_latex_table(
+        C.escaped_rows(main_rows, main_cols), main_cols,
+        {"ours_gt": ".1f", "paper_gt": ".1f", "ours_err": ".1f", "paper_err": ".1f"},
+        [C.latex_escape(x) for x in main_headers], escape=False,
+        caption=f"Table III: learned intrinsics ({label}; published: {P.TABLE3_SOURCE}). "
+                "Pixels at the training resolution.", label="tab:intrinsics")
+    tex_path = C.write_text(results / "table3.tex", tex)
+    json_path = C.write_json(results / "table3.json", {
+        "protocol": report.protocol, "aggregate": agg, "runs": per_run,
+        "published": P.TABLE3, "published_resolution": P.TABLE3_RESOLUTION})
+    C.finish(report, results, "table3", [csv_path, tex_path, json_path])
+    return 0
+
+
+if __name__ == "__main__":
+    C.run_cli(main)

@@ -1,0 +1,290 @@
+#!/usr/bin/env python3
+"""Fig. 6 and the run-time section: training loss per epoch of the ``separate`` (pose CNN)
+and ``combined`` (shared encoder) networks over R independent runs each, their parameter
+counts and measured seconds per epoch, next to the paper's published numbers.
+
+    python experiments/loss_curves.py [--scale cpu|paper] [--runs R] [--epochs E]
+        [--steps N] [--set section.key=value] [--kitti-raw DIR ...]
+
+Run r of both variants uses ``train.seed = seed + r``; runs are interleaved (separate r,
+combined r, separate r+1, ...) so that both see the same share of whatever else the machine
+is doing. Every step is logged (``train.log_every = 1``) and validation is off
+(``train.val_every = 0``) so that ``RUN/metrics.jsonl`` holds the exact training loss of
+every step and its wall-clock ``time_s``; the epoch length is ``steps_per_epoch`` of
+``RUN/data_info.json``. The loss per epoch is the mean over that epoch's steps; only complete
+epochs are shown. Seconds per epoch are differences of ``time_s`` at epoch ends; the first
+epoch includes tracing and is reported separately, and the median is over the later ones
+(an epoch during which a run was resumed is left out). Reused runs keep the timing measured
+when they were trained.
+
+Writes ``results/loss_curves.png`` (mean ± one std per epoch), ``results/loss_curves.md``,
+``.csv`` (per epoch and variant) and ``.json``.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import _common as C  # noqa: E402
+import paper_results as P  # noqa: E402
+
+ARCHS = ("separate", "combined")
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    C.add_common_args(p, runs=True)
+    p.add_argument("--epochs", type=float, help="epochs per run (default: per scale); "
+                   "--steps, if given, sets the length in steps instead")
+    args = p.parse_args(argv)
+    if args.run is not None:
+        p.error("--run does not apply: the study trains 2 x R runs")
+    return args
+
+
+def epoch_stats(records: list[dict], steps_per_epoch: int) -> dict:
+    """Per complete epoch: mean training loss and wall-clock seconds (None when the epoch
+    spans a resume, i.e. time_s goes backwards)."""
+    recs = sorted((r for r in records if "loss" in r and not r.get("skipped_nonfinite")),
+                  key=lambda r: r["step"])
+    if not recs:
+        return {"loss": [], "seconds": []}
+    last = recs[-1]["step"]
+    n_epochs = last // steps_per_epoch
+    by_step = {r["step"]: r for r in recs}
+    losses, seconds = [], []
+    prev_t = 0.0
+    for e in range(1, n_epochs + 1):
+        lo, hi = (e - 1) * steps_per_epoch, e * steps_per_epoch
+        chunk = [r for r in recs if lo < r["step"] <= hi]
+        losses.append(float(sum(r["loss"] for r in chunk) / len(chunk)) if chunk else None)
+        end = by_step.get(hi)
+        times = [r["time_s"] for r in chunk]
+        monotonic = all(b >= a for a, b in zip(times, times[1:])) and (
+            not times or times[0] >= prev_t)
+        if end is not None and monotonic:
+            seconds.append(float(end["time_s"] - prev_t))
+        else:
+            seconds.append(None)
+        prev_t = end["time_s"] if end is not None else float("nan")
+    return {"loss": losses, "seconds": seconds}
+
+
+def first_crossing(mean_sep: list[float], mean_comb: list[float]) -> int | None:
+    """First epoch at which (combined - separate) changes sign."""
+    d = [c - s for s, c in zip(mean_sep, mean_comb)]
+    for e in range(1, len(d)):
+        if d[e - 1] != 0 and d[e] != 0 and (d[e - 1] < 0) != (d[e] < 0):
+            return e + 1
+    return None
+
+
+def analytic_params(preset: str, arch: str) -> int:
+    """Trainable parameters of a preset's network at the preset's input size, from the layer
+    plan (tests/test_model.py checks the plan against built models). The size matters when
+    the FC groups read a flattened bottleneck."""
+    from st_monodepth.config import Config
+    from st_monodepth.model import architecture_plan
+    cfg = Config.load(preset)
+    cfg.model.arch = arch
+    plan = architecture_plan(cfg.model, cfg.data.height, cfg.data.width)
+    return int(sum(s.params for s in plan))
+
+
+def plot(path: Path, curves: dict, runs: int, label: str) -> Path:
+    import numpy as np
+    plt = C.setup_matplotlib()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
+    colours = {"separate": "tab:blue", "combined": "tab:orange"}
+    for arch in ARCHS:
+        mean, std = np.asarray(curves[arch]["mean"]), np.asarray(curves[arch]["std"])
+        x = np.arange(1, len(mean) + 1)
+        ax.plot(x, mean, "-o" if len(x) < 15 else "-", ms=3, color=colours[arch],
+                label=f"{arch.capitalize()} (n={runs})")
+        ax.fill_between(x, mean - std, mean + std, color=colours[arch], alpha=0.25, lw=0)
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("mean training loss")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(f"Training loss, mean ± 1 std over {runs} runs\n{label}", fontsize=9)
+    if len(curves["combined"]["mean"]) < 15:
+        ax.set_xticks(range(1, len(curves["combined"]["mean"]) + 1))
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    C.quiet_tensorflow()
+    base = C.load_config(args)
+    base.train.log_every = 1
+    base.train.val_every = 0
+    runs = int(C.scale_default(args, "loss_runs", args.runs))
+    epochs = float(C.scale_default(args, "loss_epochs", args.epochs))
+    if runs < 1 or epochs <= 0:
+        raise ValueError("--runs must be >= 1 and --epochs > 0")
+    data = C.resolve_data(args, need_test=False)
+    if data.raw_root is None or data.train_split is None:
+        raise ValueError("the loss curves need training data (--kitti-raw with its splits)")
+
+    import numpy as np
+    from st_monodepth import evaluation
+    from st_monodepth.data import kitti
+    from st_monodepth.model import count_parameters
+    from st_monodepth.training import load_trained_model, read_jsonl
+
+    n_train = len(kitti.RawDataset(data.raw_root, kitti.read_split(data.train_split),
+                                   base.data.src_offsets,
+                                   skip_unreadable=base.data.skip_unreadable))
+    steps_per_epoch = int(math.ceil(n_train / base.train.batch_size))
+    if args.steps is None:
+        base.train.steps = max(1, int(math.ceil(epochs * n_train / base.train.batch_size)))
+    epochs = base.train.steps / steps_per_epoch
+    if base.train.steps < steps_per_epoch:
+        raise ValueError(f"{base.train.steps} steps are less than one epoch "
+                         f"({steps_per_epoch} steps)")
+
+    trained: dict[str, list] = {a: [] for a in ARCHS}
+    stats: dict[str, list] = {a: [] for a in ARCHS}
+    for r in range(runs):
+        for arch in ARCHS:
+            cfg = copy.deepcopy(base)
+            cfg.model.arch = arch
+            cfg.train.seed = base.train.seed + r
+            run = C.train_or_reuse(C.run_dir_for(args, data, cfg, f"loss-{arch}",
+                                                 data.train_split), cfg, data.raw_root,
+                                   data.train_split, None, data.fingerprint,
+                                   progress=not args.no_progress)
+            info = json.loads((run.run_dir / "data_info.json").read_text())
+            spe = int(info["steps_per_epoch"])
+            trained[arch].append(run)
+            stats[arch].append(epoch_stats(read_jsonl(run.run_dir / "metrics.jsonl"), spe))
+
+    n_ep = min(len(s["loss"]) for a in ARCHS for s in stats[a])
+    curves, timing, params = {}, {}, {}
+    for arch in ARCHS:
+        losses = np.array([s["loss"][:n_ep] for s in stats[arch]], dtype=float)
+        ddof = 1 if runs > 1 else 0
+        curves[arch] = {"mean": losses.mean(axis=0).tolist(),
+                        "std": losses.std(axis=0, ddof=ddof).tolist(),
+                        "per_run": losses.tolist()}
+        first = [s["seconds"][0] for s in stats[arch] if s["seconds"] and s["seconds"][0]]
+        later = [t for s in stats[arch] for t in s["seconds"][1:n_ep] if t is not None]
+        timing[arch] = {"first_epoch_s": float(np.median(first)) if first else None,
+                        "median_epoch_s": float(np.median(later)) if later else None,
+                        "n_epochs_timed": len(later)}
+        model, _, _ = load_trained_model(trained[arch][0].run_dir)
+        params[arch] = count_parameters(model)["total"]
+        params[f"{arch}_paper_preset"] = analytic_params("paper", arch)
+    cross = first_crossing(curves["separate"]["mean"], curves["combined"]["mean"])
+    savings = (params["separate"] - params["combined"]) / params["separate"] * 100
+    savings_paper = ((params["separate_paper_preset"] - params["combined_paper_preset"])
+                     / params["separate_paper_preset"] * 100)
+
+    label = (f"this implementation, {data.short} ({args.scale} scale, {base.train.steps} "
+             f"steps = {epochs:g} epochs)")
+    results = args.results
+    png = plot(results / "loss_curves.png", curves, runs, label)
+
+    rt_rows = []
+    for arch in ARCHS:
+        pub = P.RUNTIME["params_separate_m" if arch == "separate" else "params_combined_m"]
+        t = timing[arch]
+        rt_rows.append({"arch": arch, "params": f"{params[arch]:,}",
+                        "params_paper_preset": f"{params[f'{arch}_paper_preset']:,}",
+                        "published": f"~{pub:g} M", "first_epoch_s": t["first_epoch_s"],
+                        "median_epoch_s": t["median_epoch_s"],
+                        "steps_per_epoch": steps_per_epoch})
+    rt_cols = ["arch", "params", "params_paper_preset", "published", "first_epoch_s",
+               "median_epoch_s", "steps_per_epoch"]
+    rt_headers = ["Variant", "trainable params (this config)",
+                  "trainable params (paper preset)", "published (paper)",
+                  "s/epoch, epoch 1 (with tracing)", "s/epoch, median of later epochs",
+                  "steps/epoch"]
+    show = list(range(1, n_ep + 1))
+    if n_ep > 20:
+        show = sorted({1, 2, 3, 5, n_ep} | set(range(10, n_ep + 1, 10)))
+    ep_rows = [{"epoch": e,
+                "separate": C.fmt_pm(curves["separate"]["mean"][e - 1],
+                                     curves["separate"]["std"][e - 1]),
+                "combined": C.fmt_pm(curves["combined"]["mean"][e - 1],
+                                     curves["combined"]["std"][e - 1]),
+                "lower": ("combined" if curves["combined"]["mean"][e - 1]
+                          < curves["separate"]["mean"][e - 1] else "separate")}
+               for e in show]
+
+    report = C.Report("Fig. 6 and run-time - separate vs combined network")
+    report.protocol = [
+        f"measured: {label}",
+        f"data: {data.description()}; {n_train} training samples, {steps_per_epoch} steps "
+        "per epoch",
+        f"scale: {args.scale} (preset experiments/configs/{args.scale}.yaml); model: "
+        f"{C.describe_config(base)} (arch set per variant); every step logged, no validation",
+        f"{runs} run(s) per variant, train.seed {base.train.seed}..{base.train.seed + runs - 1}, "
+        f"{base.train.steps} steps each ({epochs:g} epochs; {n_ep} complete epochs shown); "
+        "runs interleaved separate/combined",
+        *(f"run: {r.describe()}" for a in ARCHS for r in trained[a]),
+        "loss = the total training loss of eq. 3 (photometric stereo + temporal + "
+        "left-right + smoothness) per step, averaged per epoch; mean ± std over runs "
+        f"(ddof={1 if runs > 1 else 0})",
+        "seconds per epoch: wall clock from metrics.jsonl time_s on this machine (2 shared "
+        "cores), not comparable with the paper's GPU",
+        "parameters: st_monodepth.model.count_parameters of the trained models; paper "
+        "preset column from the layer plan of experiments/configs/paper.yaml",
+        f"published ({P.RUNTIME_SOURCE}; {P.PAPER}, run-time section and Fig. 6): "
+        f"{P.RUNTIME_TEXT}",
+    ]
+    cross_txt = (f"the mean curves cross at epoch {cross}" if cross else
+                 f"the mean curves do not cross within {n_ep} epochs")
+    c0, s0 = curves["combined"]["mean"][0], curves["separate"]["mean"][0]
+    report.add("Parameters and time per epoch", evaluation.format_markdown_table(
+        rt_rows, rt_cols, {"first_epoch_s": ".1f", "median_epoch_s": ".1f"}, rt_headers)
+        + f"\nParameter savings of combined vs separate, (separate - combined) / separate: "
+          f"{savings:.1f} % (this config), {savings_paper:.1f} % (paper preset; negative = "
+          f"combined is larger); published: ~{P.RUNTIME['savings_percent']:g} % "
+          f"({P.RUNTIME['extra_params_m']:g} M parameters).\n")
+    report.add(f"Training loss per epoch (mean ± std over {runs} run(s))",
+               evaluation.format_markdown_table(ep_rows, ["epoch", "separate", "combined",
+                                                          "lower"],
+                                                headers=["Epoch", "Separate", "Combined",
+                                                         "lower"])
+               + f"\nEpoch 1: combined {'lower' if c0 < s0 else 'higher'} than separate "
+                 f"({c0:.4f} vs {s0:.4f}); {cross_txt}. Published: combined starts lower, "
+                 f"the curves cross at roughly {P.RUNTIME['curves_cross_epoch']} epochs "
+                 f"(over {P.RUNTIME['epochs']} epochs, {P.RUNTIME['runs']} runs).\n"
+                 f"\nFigure: {png}\n")
+
+    csv_rows = []
+    for arch in ARCHS:
+        for e in range(n_ep):
+            csv_rows.append({"source": label, "arch": arch, "epoch": e + 1,
+                             "loss_mean": curves[arch]["mean"][e],
+                             "loss_std": curves[arch]["std"][e], "n_runs": runs,
+                             "params": params[arch],
+                             "median_epoch_s": timing[arch]["median_epoch_s"]})
+    csv_path = results / "loss_curves.csv"
+    evaluation.write_csv(csv_path, csv_rows, ["source", "arch", "epoch", "loss_mean",
+                                              "loss_std", "n_runs", "params",
+                                              "median_epoch_s"])
+    json_path = C.write_json(results / "loss_curves.json", {
+        "protocol": report.protocol, "curves": curves, "timing": timing, "params": params,
+        "savings_percent": savings, "savings_percent_paper_preset": savings_paper,
+        "crossing_epoch": cross, "steps_per_epoch": steps_per_epoch,
+        "runs": {a: [str(r.run_dir) for r in trained[a]] for a in ARCHS},
+        "published": P.RUNTIME})
+    C.finish(report, results, "loss_curves", [csv_path, json_path, png])
+    return 0
+
+
+if __name__ == "__main__":
+    C.run_cli(main)

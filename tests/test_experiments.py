@@ -1,0 +1,327 @@
+"""The experiment scripts: the paper's published numbers, the shared helpers, and one tiny
+end-to-end smoke run of each script through its ``main(argv)`` (a 4-drive x 10-frame
+synthetic dataset at 128x32, a tiny network, a few steps). The smoke runs check plumbing and
+outputs, not results."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "experiments"))
+
+import _common as C  # noqa: E402
+import paper_results as P  # noqa: E402
+
+# Tiny network, as tests/test_training.py's TINY, as --set arguments.
+TINY_SET = ["data.height=32", "data.width=128", "model.num_blocks=4",
+            "model.width_multiplier=0.125", "model.fc_units=[32, 32]",
+            "model.pose_cnn_widths=[4, 8, 8, 16, 16, 16, 16]", "loss.num_scales=3",
+            "train.batch_size=2", "train.log_every=1", "train.val_every=0",
+            "train.checkpoint_every=0",
+            # No preprocessed-image cache: the cpu preset's relative data/cache would be
+            # written into the working directory.
+            "data.cache="]
+TINY_ARGS = [a for s in TINY_SET for a in ("--set", s)]
+
+
+def paper_text() -> str | None:
+    d = Path(os.environ.get("ST_PAPER_DIR", REPO.parent / "shared" / "paper"))
+    files = sorted(d.glob("*.txt")) if d.is_dir() else []
+    for f in files:
+        text = f.read_text(errors="replace")
+        if "TABLE I:" in text:
+            return text
+    return None
+
+
+# ------------------------------------------------------------------------------------------
+# paper_results
+# ------------------------------------------------------------------------------------------
+def test_paper_results_known_numbers():
+    ours = P.TABLE1_ROWS[-1]
+    assert ours.abs_rel == 0.141 and ours.sq_rel == 1.227 and ours.rmse == 5.629
+    assert (ours.type, ours.ac, ours.comb, ours.intr) == ("ST", "N", "Y", "Y")
+    assert len(P.TABLE1_ROWS) == 15
+    assert P.TABLE1_TRAIN_SET_MEAN.abs_rel == 0.361 and P.TABLE1_TRAIN_SET_MEAN.a3 == 0.894
+    gordon = next(r for r in P.TABLE1_ROWS if r.cite == "Gordon2019")
+    assert gordon.rmse_log is None and gordon.a1 is None
+    assert P.TABLE2["Ours"]["00"] == (0.0712, 0.0014)
+    assert P.TABLE2["VISO-M"]["07"] == (0.4803, 0.0018)
+    assert P.TABLE3["fx"] == (298.4, 2.3, 295.8)
+    assert P.TABLE3["y0"] == (127.8, 1.7, 124.9)
+    assert P.RUNTIME["params_combined_m"] == 27.6 and P.RUNTIME["curves_cross_epoch"] == 20
+
+
+def _cells(line: str) -> list[str]:
+    line = line.split(r"\\")[0]
+    cells = [re.sub(r"\\textbf\{([^}]*)\}", r"\1", c).strip() for c in line.split("&")]
+    return cells
+
+
+def _num(cell: str):
+    return None if cell == "-" else float(cell)
+
+
+def test_paper_results_match_the_latex_tables():
+    text = paper_text()
+    if text is None:
+        pytest.skip("the paper's LaTeX text is not available (set ST_PAPER_DIR)")
+    table1 = text[text.index("TABLE I:"):text.index("TABLE II:")].splitlines()
+    lines = text.splitlines()
+
+    def line_with(token: str, lines=lines) -> str:
+        found = [l for l in lines if token in l and "&" in l]
+        assert len(found) == 1, (token, found)
+        return found[0]
+
+    for row in (P.TABLE1_TRAIN_SET_MEAN,) + P.TABLE1_ROWS:
+        token = (r"\cite{" + row.cite + "}" if row.cite else
+                 "Train~Set~Mean" if row.type == "D" else r"\textbf{Ours}")
+        cells = _cells(line_with(token, table1))
+        assert cells[1:5] == [row.type, row.ac, row.comb, row.intr], row.method
+        assert [_num(c) for c in cells[5:12]] == list(row.metrics().values()), row.method
+    for seq in P.TABLE2_SEQUENCES:
+        cells = _cells(next(l for l in lines if l.strip().startswith(f"{seq} &")))
+        nums = [float(c) for c in cells[1:9]]
+        expected = [v for m in P.TABLE2_METHODS for v in P.TABLE2[m][seq]]
+        assert nums == expected, seq
+    for name in ("fx", "fy", "x0", "y0"):
+        token = {"fx": "($f_x$)", "fy": "($f_y$)", "x0": "($x_0$)", "y0": "($y_0$)"}[name]
+        cells = _cells(line_with(token))
+        mean, std = (float(x) for x in cells[1].split(r"$\pm$"))
+        assert (mean, std, float(cells[2])) == P.TABLE3[name], name
+    assert r"${\sim}27.6$ million" in text and r"${\sim}30$ million" in text
+    assert r"$8\%$ savings" in text and r"$2.4$ million" in text
+    assert r"roughly at $20$ epochs" in text
+
+
+# ------------------------------------------------------------------------------------------
+# _common helpers
+# ------------------------------------------------------------------------------------------
+@pytest.fixture(scope="session")
+def tiny_data(tmp_path_factory) -> Path:
+    from st_monodepth.data.synthetic import SyntheticConfig, generate
+    out = tmp_path_factory.mktemp("exp_synthetic") / "synthetic_tiny"
+    # 2 training drives (the intrinsics study trains one model on each), Velodyne on the
+    # test drive only, as the default dataset.
+    generate(out, SyntheticConfig(drives=4, frames=10, height=32, width=128, test_drives=1,
+                                  val_drives=1, velodyne="test", seed=3), log=None)
+    return out
+
+
+@pytest.fixture(scope="session")
+def workspace(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("exp_workspace")
+    return {"runs": root / "runs", "results": root / "results"}
+
+
+def script_args(tiny_data, workspace, *extra, steps=4):
+    return ["--synthetic", str(tiny_data), "--runs-dir", str(workspace["runs"]),
+            "--results", str(workspace["results"]), "--no-progress", "--steps", str(steps),
+            *TINY_ARGS, *extra]
+
+
+def test_default_synthetic_configs():
+    cpu, paper = C.default_synthetic("cpu"), C.default_synthetic("paper")
+    assert (cpu.drives, cpu.frames, cpu.width, cpu.height, cpu.velodyne) == (8, 150, 512, 128, "test")
+    n_train = paper.drives - paper.test_drives - paper.val_drives
+    assert n_train >= C.SCALE_DEFAULTS["paper"]["intrinsics_runs"]
+    assert paper.height >= 256
+    with pytest.raises(ValueError):
+        C.default_synthetic("huge")
+
+
+def test_ensure_synthetic_generates_once_and_reuses(tmp_path):
+    from st_monodepth.data.synthetic import SyntheticConfig
+    cfg = SyntheticConfig(drives=2, frames=3, height=16, width=32, test_drives=1,
+                          val_drives=0, velodyne="none", supersample=1)
+    out = C.ensure_synthetic("cpu", tmp_path, cfg, log=None)
+    assert out == tmp_path / "synthetic_cpu" and C.synthetic_matches(out, cfg)
+    stamp = (out / "meta.json").stat().st_mtime_ns
+    assert C.ensure_synthetic("cpu", tmp_path, cfg, log=None) == out
+    assert (out / "meta.json").stat().st_mtime_ns == stamp           # reused, not rewritten
+    other = SyntheticConfig(**{**cfg.to_dict(), "seed": 1})
+    assert not C.synthetic_matches(out, other)
+    C.ensure_synthetic("cpu", tmp_path, other, log=None)             # regenerated in place
+    assert C.synthetic_matches(out, other)
+    assert not (tmp_path / "synthetic_cpu.partial").exists()
+
+
+def test_epoch_stats_and_crossing():
+    import loss_curves
+    recs = [{"step": s, "loss": float(10 - s), "time_s": 1.0 * s} for s in range(1, 9)]
+    st = loss_curves.epoch_stats(recs, steps_per_epoch=4)
+    assert st["loss"] == [7.5, 3.5] and st["seconds"] == [4.0, 4.0]
+    resumed = [dict(r) for r in recs]
+    for r in resumed[5:]:
+        r["time_s"] -= 5.5                  # a resume restarts the clock mid-epoch 2
+    assert loss_curves.epoch_stats(resumed, 4)["seconds"] == [4.0, None]
+    assert loss_curves.first_crossing([3.0, 2.0, 1.0], [2.0, 1.5, 1.2]) == 3
+    assert loss_curves.first_crossing([3.0, 2.0], [2.0, 1.0]) is None
+
+
+def test_kitti_splits_default_to_monodepth2_lists(kitti_shared, tmp_path):
+    import argparse
+    parser = argparse.ArgumentParser()
+    C.add_common_args(parser)
+    args = parser.parse_args(["--kitti-raw", str(kitti_shared / "raw")])
+    data = C.resolve_data(args)          # <raw>/../splits is the monodepth2 splits folder
+    assert data.kind == "kitti" and data.synthetic_root is None
+    assert data.train_split == (kitti_shared / "splits/eigen_zhou/train_files.txt").resolve()
+    assert data.val_split == (kitti_shared / "splits/eigen_zhou/val_files.txt").resolve()
+    assert data.test_split == (kitti_shared / "splits/eigen/test_files.txt").resolve()
+    assert "KITTI raw" in data.description()
+    args = parser.parse_args(["--kitti-raw", str(kitti_shared / "raw"),
+                              "--splits-dir", str(tmp_path)])
+    with pytest.raises(FileNotFoundError, match="--train-split"):
+        C.resolve_data(args)
+    args = parser.parse_args(["--kitti-odom", str(tmp_path)])
+    with pytest.raises(ValueError, match="--kitti-raw"):
+        C.resolve_data(args)
+
+
+@pytest.mark.parametrize("name", ["table1", "table2", "intrinsics_study", "loss_curves",
+                                  "figures"])
+def test_scripts_have_help(name, capsys):
+    import importlib
+    module = importlib.import_module(name)
+    with pytest.raises(SystemExit) as exc:
+        module.parse_args(["--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "--scale" in out and "--kitti-raw" in out and "--synthetic" in out
+
+
+def test_train_or_reuse_refuses_a_run_of_another_config(tmp_path):
+    from st_monodepth.config import Config
+    cfg = Config.load("cpu").override(TINY_SET)
+    run = tmp_path / "run"
+    run.mkdir()
+    cfg.save(run / "config.yaml")
+    other = Config.load("cpu").override(TINY_SET + ["train.steps=7"])
+    split = tmp_path / "split.txt"
+    with pytest.raises(FileNotFoundError, match="split.txt"):
+        C.train_or_reuse(run, other, tmp_path, split, log=None)
+    split.write_text("2021_09_27/2021_09_27_drive_0001_sync 0000000001 l\n")
+    with pytest.raises(FileExistsError, match="train.steps"):
+        C.train_or_reuse(run, other, tmp_path, split, log=None)
+
+
+# ------------------------------------------------------------------------------------------
+# End-to-end smoke runs (tiny: they check outputs, not results)
+# ------------------------------------------------------------------------------------------
+def _csv(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_table1_smoke(tiny_data, workspace, capsys):
+    import table1
+    assert table1.main(script_args(tiny_data, workspace, "--post-process")) == 0
+    out = capsys.readouterr().out
+    res = workspace["results"]
+    md = (res / "table1.md").read_text()
+    assert md in out                                       # printed == written
+    assert "Eigen-style depth protocol" in md and "no median scaling" in md
+    label = "this implementation, synthetic (cpu scale, 4 steps)"
+    for needle in ("Ours (Chen et al. 2021)", "0.141", "1.227", "Train Set Mean", "0.361",
+                   "Guizilini et al.", "published, KITTI Eigen split", label,
+                   "median-scaled - NOT metric", "flip post-processed",
+                   "Train Set Mean (this implementation)", "dense synthetic GT"):
+        assert needle in md, needle
+    rows = _csv(res / "table1.csv")
+    published = [r for r in rows if r["source"] == P.TABLE1_SOURCE]
+    measured = [r for r in rows if r["source"].startswith("this implementation")]
+    assert len(published) == 16 and len(measured) == 4
+    ours = next(r for r in measured if r["method"] == "Ours (this implementation)")
+    assert 0 <= float(ours["abs_rel"]) < 100 and int(ours["n_images"]) == 10
+    tex = (res / "table1.tex").read_text()
+    assert r"\begin{tabular}" in tex and r"$\delta<1.25$" in tex and "0.141" in tex
+    assert json.loads((res / "table1.json").read_text())["steps"] == 4
+
+
+def test_table2_smoke_reuses_the_table1_run(tiny_data, workspace, capsys):
+    import table2
+    assert table2.main(script_args(tiny_data, workspace)) == 0
+    out = capsys.readouterr().out
+    res = workspace["results"]
+    md = (res / "table2.md").read_text()
+    assert md in out
+    assert "reused (already finished)" in md               # same config + data as table1
+    for needle in ("0.0712", "0.0014", "UnDEMoN", "SfMLearner", "VISO-M",
+                   "published, KITTI odometry", "this implementation, synthetic"):
+        assert needle in md, needle
+    rows = _csv(res / "table2.csv")
+    ours = [r for r in rows if r["method"] == "Ours (this implementation)"]
+    assert [r["sequence"] for r in ours] == ["00"] and float(ours[0]["t_ate"]) >= 0
+    assert float(ours[0]["ate5_std"]) >= 0
+    assert len([r for r in rows if r["source"] == P.TABLE2_SOURCE]) == 16
+    assert (res / "table2_trajectory_00.png").stat().st_size > 1000
+    assert (res / "table2_trajectories" / "00_pred.txt").is_file()
+
+
+# Two trainings each: 17-36 s measured on the shared 2-core machine, so marked slow.
+@pytest.mark.slow
+def test_intrinsics_study_smoke(tiny_data, workspace, capsys):
+    import intrinsics_study
+    assert intrinsics_study.main(script_args(tiny_data, workspace, "--runs", "2")) == 0
+    capsys.readouterr()
+    res = workspace["results"]
+    md = (res / "table3.md").read_text()
+    for needle in ("298.4 ± 2.3", "295.8", "483.1 ± 3.6", "published, KITTI 2011_09_28",
+                   "2021_09_27_drive_0001_sync", "2021_09_27_drive_0002_sync",
+                   "ground-truth rotations", "δfx bound"):
+        assert needle in md, needle
+    rows = _csv(res / "table3.csv")
+    runs = [r for r in rows if r["row"] == "run"]
+    assert [r["seed"] for r in runs] == ["0", "1"]
+    assert all(float(r["fx"]) > 0 and float(r["bound_fx"]) > 0 for r in runs)
+    assert runs[0]["init_fx"] != runs[1]["init_fx"]        # different random initialisation
+    gt_fx = float(runs[0]["gt_fx"])
+    meta = json.loads((tiny_data / "meta.json").read_text())
+    assert gt_fx == pytest.approx(meta["intrinsics"]["fx"], rel=1e-3)   # same 128x32 size
+    agg = next(r for r in rows if r["row"] == "mean_std" and r["source"].startswith("this"))
+    assert float(agg["fx"]) == pytest.approx(np.mean([float(r["fx"]) for r in runs]))
+
+
+@pytest.mark.slow
+def test_loss_curves_smoke(tiny_data, workspace, capsys):
+    import loss_curves
+    # 16 training samples / batch 2 = 8 steps per epoch; --steps is not passed.
+    args = [a for a in script_args(tiny_data, workspace) if a not in ("--steps", "4")]
+    assert loss_curves.main(args + ["--runs", "1", "--epochs", "2"]) == 0
+    capsys.readouterr()
+    res = workspace["results"]
+    md = (res / "loss_curves.md").read_text()
+    paper_preset = f"{loss_curves.analytic_params('paper', 'combined'):,}"
+    for needle in ("~30 M", "~27.6 M", "~8 %", "roughly 20 epochs", paper_preset,
+                   "this implementation, synthetic"):
+        assert needle in md, needle
+    rows = _csv(res / "loss_curves.csv")
+    assert sorted((r["arch"], r["epoch"]) for r in rows) == [
+        ("combined", "1"), ("combined", "2"), ("separate", "1"), ("separate", "2")]
+    assert all(np.isfinite(float(r["loss_mean"])) for r in rows)
+    info = json.loads((res / "loss_curves.json").read_text())
+    assert info["params"]["separate"] > 0 and info["params"]["combined"] > 0
+    assert info["timing"]["combined"]["median_epoch_s"] > 0
+    assert (res / "loss_curves.png").stat().st_size > 1000
+
+
+def test_figures_smoke(tiny_data, workspace, capsys):
+    import cv2
+    import figures
+    assert figures.main(script_args(tiny_data, workspace, "--num-images", "2")) == 0
+    out = capsys.readouterr().out
+    assert "dense synthetic GT" in out
+    img = cv2.imread(str(workspace["results"] / "depth_figure.png"))
+    assert img is not None and img.shape[1] > img.shape[0] > 100
+    assert figures.dilate_sparse(np.array([[0, 10.0, 0], [0, 0, 0], [0, 0, 2.0]]),
+                                 3)[1, 1] == pytest.approx(2.0)    # the nearest point wins
