@@ -671,21 +671,23 @@ def setup_matplotlib():
     return plt
 
 
+def save_figure(fig, path: Path, dpi: int | None = None, tight: bool = True) -> Path:
+    """Lay out (``tight``; not for a figure with a layout engine of its own), write
+    (creating the folder) and close ``fig``; returns ``path``."""
+    import matplotlib.pyplot as plt
+    if tight:
+        fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return Path(path)
+
+
 def quiet_tensorflow() -> None:
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 
 def run_cli(main) -> None:
-    """Expected errors as one line and exit code 2 (ST_DEBUG=1 shows the traceback)."""
-    try:
-        sys.exit(main() or 0)
-    except KeyboardInterrupt as e:
-        if str(e):
-            print(f"interrupted: {e}", file=sys.stderr)
-        sys.exit(130)
-    except (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, KeyError,
-            RuntimeError) as e:
-        if os.environ.get("ST_DEBUG"):
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
+    """The tools' error handling (:func:`st_monodepth.cli.run_main`)."""
+    from st_monodepth.cli import run_main
+    run_main(main)

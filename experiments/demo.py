@@ -37,10 +37,8 @@ def _fmt(v, nd=3):
 
 
 def depth_figure(path: Path, image, pred, gt_dense):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+    plt = _common.setup_matplotlib()
     vmax = float(np.percentile(gt_dense[gt_dense > 0], 95)) if np.any(gt_dense > 0) else 40.0
     fig, axes = plt.subplots(3, 1, figsize=(7, 5.2))
     for ax, data, title in zip(axes, (image, pred, np.where(gt_dense > 0, gt_dense, np.nan)),
@@ -53,15 +51,11 @@ def depth_figure(path: Path, image, pred, gt_dense):
             fig.colorbar(im, ax=ax, fraction=0.025, pad=0.01)
         ax.set_title(title, fontsize=9)
         ax.axis("off")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _common.save_figure(fig, path, dpi=110)
 
 
 def trajectory_figure(path: Path, gt, pred, title):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _common.setup_matplotlib()
     fig, ax = plt.subplots(figsize=(4.6, 4.6))
     ax.plot(gt[:, 0, 3], gt[:, 2, 3], "k-", label="ground truth")
     ax.plot(pred[:, 0, 3], pred[:, 2, 3], "r--", label="predicted (SE(3)-aligned)")
@@ -70,9 +64,7 @@ def trajectory_figure(path: Path, gt, pred, title):
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _common.save_figure(fig, path, dpi=110)
 
 
 def main(argv=None):

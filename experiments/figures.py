@@ -148,9 +148,7 @@ def main(argv=None):
         cb.ax.set_yticklabels([f"{d} m" for d in ticks], fontsize=7)
     fig.suptitle(f"Input / predicted depth / GT (grey: no GT) - {source}", fontsize=9)
     out = args.out or args.results / "depth_figure.png"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
+    C.save_figure(fig, out, tight=False)
     print(f"# Depth figure\n\n- data: {data.description()}\n- model: {source}\n"
           f"- images: {len(rows)} of {data.test_split}; GT: {rows[0][4]}\n"
           f"- per-image Abs Rel: " + ", ".join(f"{r[5]['abs_rel']:.3f}" for r in rows))

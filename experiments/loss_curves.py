@@ -116,11 +116,7 @@ def plot(path: Path, curves: dict, runs: int, label: str) -> Path:
     ax.set_title(f"Training loss, mean ± 1 std over {runs} runs\n{label}", fontsize=9)
     if len(curves["combined"]["mean"]) < 15:
         ax.set_xticks(range(1, len(curves["combined"]["mean"]) + 1))
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return C.save_figure(fig, path)
 
 
 def main(argv=None):

@@ -78,11 +78,7 @@ def plot_trajectory(path: Path, seq: str, gt, pred, metrics: dict, label: str) -
                  f"{metrics['r_ate']:.4f} rad\n{label}", fontsize=8)
     fig.text(0.01, 0.01, "unaligned (both start at frame 0); metrics use SE(3) alignment",
              fontsize=6, color="0.4")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return C.save_figure(fig, path)
 
 
 def main(argv=None):

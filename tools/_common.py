@@ -2,12 +2,13 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
 # Tools run from a checkout without installation too.
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from st_monodepth.cli import run_main  # noqa: E402,F401  (re-exported for the tools)
 
 
 def add_config_args(parser: argparse.ArgumentParser, default: str = "paper") -> None:
@@ -20,18 +21,3 @@ def add_config_args(parser: argparse.ArgumentParser, default: str = "paper") -> 
 def load_config(args):
     from st_monodepth.config import Config
     return Config.load(args.config).override(args.overrides)
-
-
-def run_main(main) -> None:
-    """Turn expected errors into one clear line and a non-zero exit code (ST_DEBUG=1 shows
-    the traceback)."""
-    try:
-        sys.exit(main() or 0)
-    except KeyboardInterrupt:
-        sys.exit(130)
-    except (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, KeyError,
-            RuntimeError) as e:
-        if os.environ.get("ST_DEBUG"):
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)

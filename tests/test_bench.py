@@ -1,0 +1,72 @@
+"""tools/bench.py: the pieces measure what they claim, and the JSON carries the keys other
+tools and the README rely on (toy sizes: the figures themselves are not checked)."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+import bench  # noqa: E402
+
+from st_monodepth.model import flops_breakdown  # noqa: E402
+
+
+def tiny_cfg(*overrides):
+    return next(iter(bench.size_configs(quick=True, tiny=True).values())).override(list(overrides))
+
+
+def test_ceiling_is_positive_and_takes_the_larger():
+    c = bench.measure_ceiling(matmul_n=256, conv_hw=(16, 32), conv_channels=16, repeats=1)
+    assert all(v > 0 for v in c.values())
+    assert c["ceiling_gflops_fp32"] == max(c["matmul_gflops_fp32"], c["conv_gflops_fp32"])
+
+
+def test_counted_step_flops_cover_forward_and_backward():
+    # The profiler's count of the traced train step must exceed the analytic forward count
+    # of the depth network over every image of the batch (backward is about twice forward).
+    cfg = tiny_cfg()
+    r = bench.bench_train_step(cfg, steps=1, warmup=0)
+    images = cfg.train.batch_size * (1 + len(cfg.data.src_offsets))
+    forward = flops_breakdown(cfg.model, cfg.data.height, cfg.data.width)["depth_per_image"] * images
+    assert r["finite"] and r["step_s"] > 0
+    assert 2.0 * forward < r["step_gflops"] < 20.0 * forward
+
+
+def test_summary_ratios_from_measured_rows():
+    rows = [{"size": "s", "arch": a, "precision": p, "step_s": t, "samples_per_s": 4 / t,
+             "step_gflops": 10.0}
+            for a, p, t in (("combined", "float32", 1.0), ("separate", "float32", 1.2),
+                            ("combined", "mixed_bfloat16", 0.5), ("separate", "mixed_bfloat16", 0.6))]
+    report = {"ceiling": {"ceiling_gflops_fp32": 100.0, "ceiling_gflops_bf16": 200.0},
+              "train": rows, "infer_ms": {},
+              "pipeline": {"s": {"png": {"samples_per_s": 16.0}, "cached": {"samples_per_s": 80.0}}}}
+    s = bench.summarise(report)
+    assert s["combined_over_separate_speed"]["float32/s"] == pytest.approx(1.2)
+    assert s["bf16_over_fp32_speed"]["combined/s"] == pytest.approx(2.0)
+    assert s["achieved_fraction_fp32"]["combined/float32/s"] == pytest.approx(0.1)
+    # Demand is the fastest step of the size (bf16 combined: 8 samples/s).
+    assert s["pipeline_over_train_demand"]["s"]["png"] == pytest.approx(2.0)
+    assert s["pipeline_over_train_demand"]["s"]["cached"] == pytest.approx(10.0)
+
+
+@pytest.mark.slow
+def test_tiny_run_writes_the_documented_keys(tmp_path):
+    # The whole bench at toy sizes (about two minutes here: eleven traced train steps).
+    out = tmp_path / "bench.json"
+    assert bench.main(["--tiny", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    s = report["summary"]
+    for key in ("ceiling_gflops_fp32", "train_step_s", "achieved_fraction_fp32",
+                "combined_over_separate_speed", "bf16_over_fp32_speed",
+                "pipeline_over_train_demand", "infer_ms"):
+        assert key in s, key
+    assert set(s["train_step_s"]) == {f"{a}/{p}/tiny" for a in bench.ARCHS for p in bench.PRECISIONS}
+    assert set(report["infer_ms"]) == set(bench.PRECISIONS)
+    assert report["infer_ms"]["float32"]["depth_ms"] > 0
+    assert report["pipeline"]["tiny"]["cached"]["samples_per_s"] > 0
+    b = report["breakdown"]["tiny"]
+    assert b["forward_s"] > 0 and b["forward_loss_grad_s"] > b["forward_s"]
+    assert report["peak_rss_mb"] > 100

@@ -1,0 +1,159 @@
+"""SavedModel export round trip, and inference on a tiny synthetic video and image folder."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import tensorflow as tf
+
+from st_monodepth import export, inference, training
+from st_monodepth.data import kitti, pipeline
+
+from test_training import synthetic_root, tiny_config  # noqa: F401  (session fixture)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def trained_run(synthetic_root, tmp_path_factory):
+    cfg = tiny_config("train.checkpoint_every=0")
+    run = tmp_path_factory.mktemp("run")
+    result = training.train_on_kitti_root(cfg, synthetic_root / "raw",
+                                          synthetic_root / "splits" / "train_files.txt", run,
+                                          progress=False)
+    assert result.step == cfg.train.steps or result.step > 0
+    return run
+
+
+@pytest.fixture(scope="module")
+def exported(trained_run, tmp_path_factory):
+    out = tmp_path_factory.mktemp("model") / "saved"
+    export.export_run(trained_run, out)
+    return out
+
+
+def _frames(synthetic_root, n=4):
+    ds = kitti.RawDataset(synthetic_root / "raw", synthetic_root / "splits" / "test_files.txt", (-1,))
+    return [kitti.read_image(s.left[0]) for s in ds.samples[:n]]
+
+
+def test_exported_model_matches_in_process_model(synthetic_root, trained_run, exported, tmp_path):
+    module, meta = export.load_predictor(run=trained_run)
+    frames = _frames(synthetic_root)
+    batch = np.stack(frames[:2])
+    ref_depth = module.depth(tf.constant(batch))
+    ref_motion = module.motion(tf.constant(batch[1:2]), tf.constant(batch[0:1]))
+    np.save(tmp_path / "batch.npy", batch)
+    # A fresh interpreter that never imports st_monodepth: plain TensorFlow must suffice.
+    script = textwrap.dedent(f"""
+        import sys, numpy as np, tensorflow as tf
+        assert not any("st_monodepth" in p for p in sys.modules)
+        m = tf.saved_model.load({str(exported)!r})
+        x = np.load({str(tmp_path / 'batch.npy')!r})
+        d = m.depth(tf.constant(x))
+        d_float = m.depth(tf.constant(x.astype(np.float32) / 255.0))
+        mo = m.motion(tf.constant(x[1:2]), tf.constant(x[0:1]))
+        sig = m.signatures["depth_uint8"](image=tf.constant(x))
+        np.savez({str(tmp_path / 'out.npz')!r}, depth=d["depth"].numpy(), disp=d["disparity"].numpy(),
+                 depth_float=d_float["depth"].numpy(), T=mo["T_t_prime_to_t"].numpy(),
+                 K=mo["intrinsics"].numpy(), sig=sig["depth"].numpy(),
+                 baseline=m.baseline_m.numpy())
+        assert "st_monodepth" not in " ".join(sys.modules)
+        print("OK")
+    """)
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
+                       cwd=tmp_path)
+    assert r.returncode == 0 and "OK" in r.stdout, r.stderr[-3000:]
+    out = np.load(tmp_path / "out.npz")
+    np.testing.assert_allclose(out["depth"], ref_depth["depth"].numpy(), rtol=1e-5)
+    np.testing.assert_allclose(out["disp"], ref_depth["disparity"].numpy(), rtol=1e-5)
+    np.testing.assert_allclose(out["depth_float"], out["depth"], rtol=1e-4)
+    np.testing.assert_allclose(out["sig"], out["depth"], rtol=1e-6)
+    np.testing.assert_allclose(out["T"], ref_motion["T_t_prime_to_t"].numpy(), atol=1e-6)
+    np.testing.assert_allclose(out["K"], ref_motion["intrinsics"].numpy(), rtol=1e-5)
+    assert float(out["baseline"]) == pytest.approx(meta["baseline_m"])
+    assert out["depth"].shape == batch.shape[:3]
+
+
+def test_depth_is_metric_and_size_independent(synthetic_root, exported):
+    m, meta = export.load_predictor(model=exported)
+    frame = _frames(synthetic_root, 1)[0]
+    big = cv2.resize(frame, (frame.shape[1] * 2, frame.shape[0] * 2), interpolation=cv2.INTER_LINEAR)
+    d1 = m.depth(tf.constant(frame[None]))
+    d2 = m.depth(tf.constant(big[None]))
+    # depth = B * fx / disparity_px, with fx the learned focal at the input width.
+    fx_in = meta["intrinsics_train"][0] * frame.shape[1] / meta["train_width"]
+    np.testing.assert_allclose(d1["depth"].numpy() * d1["disparity"].numpy(),
+                               meta["baseline_m"] * fx_in, rtol=1e-4)
+    small_of_big = cv2.resize(d2["depth"].numpy()[0], frame.shape[1::-1], interpolation=cv2.INTER_AREA)
+    assert np.median(np.abs(small_of_big / d1["depth"].numpy()[0] - 1)) < 0.1
+    k1 = m.motion(tf.constant(frame[None]), tf.constant(frame[None]))["intrinsics"].numpy()[0]
+    k2 = m.motion(tf.constant(big[None]), tf.constant(big[None]))["intrinsics"].numpy()[0]
+    np.testing.assert_allclose(k2[:2], 2 * k1[:2], rtol=0.05)   # pixels of the input size
+
+
+def _write_video(path: Path, frames, fps=10):
+    h, w = frames[0].shape[:2]
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (w, h))
+    for f in frames:
+        vw.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+    vw.release()
+
+
+@pytest.mark.parametrize("kind", ["folder", "video"])
+def test_infer_writes_depth_trajectory_and_intrinsics(synthetic_root, exported, tmp_path, kind):
+    frames = _frames(synthetic_root, 5)
+    if kind == "folder":
+        src = tmp_path / "frames"
+        src.mkdir()
+        for i, f in enumerate(frames):
+            cv2.imwrite(str(src / f"{i:04d}.png"), cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+    else:
+        src = tmp_path / "clip.avi"
+        _write_video(src, frames)
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, str(REPO / "tools" / "infer.py"), "--model", str(exported),
+                        "--input", str(src), "--out", str(out)], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    depth = sorted((out / "depth").glob("*.png"))
+    assert len(depth) == len(frames)
+    d = cv2.imread(str(depth[0]), cv2.IMREAD_UNCHANGED)
+    assert d.dtype == np.uint16 and d.shape == frames[0].shape[:2] and d.max() > 0
+    kitti_lines = (out / "trajectory_kitti.txt").read_text().splitlines()
+    tum_lines = (out / "trajectory_tum.txt").read_text().splitlines()
+    assert len(kitti_lines) == len(tum_lines) == len(frames)
+    assert all(len(l.split()) == 12 for l in kitti_lines) and all(len(l.split()) == 8 for l in tum_lines)
+    info = json.loads((out / "intrinsics.json").read_text())
+    assert len(info["intrinsics_per_pair"]) == len(frames) - 1
+    assert info["intrinsics_mean"]["fx"] > 0
+    assert (out / "trajectory.png").exists() and len(list((out / "preview").glob("*.jpg"))) == len(frames)
+
+
+@pytest.mark.parametrize("make_input, message", [
+    (lambda d: d / "missing", "does not exist"),
+    (lambda d: (d / "empty").mkdir() or d / "empty", "holds no images"),
+    (lambda d: (d / "notes.txt").write_text("hello") and d / "notes.txt", "not a video"),
+])
+def test_infer_bad_input_is_a_clear_error(exported, tmp_path, make_input, message):
+    src = make_input(tmp_path)
+    r = subprocess.run([sys.executable, str(REPO / "tools" / "infer.py"), "--model", str(exported),
+                        "--input", str(src), "--out", str(tmp_path / "o")], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode != 0
+    assert message in r.stderr, r.stderr[-2000:]
+
+
+def test_infer_unreadable_frame_names_the_file(exported, tmp_path):
+    src = tmp_path / "frames"
+    src.mkdir()
+    cv2.imwrite(str(src / "0000.png"), np.zeros((32, 128, 3), np.uint8))
+    (src / "0001.png").write_bytes(b"\x89PNG not really")
+    with pytest.raises(inference.InputError, match="0001.png"):
+        inference.run_inference(exported, src, tmp_path / "o")
