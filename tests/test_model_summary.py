@@ -15,7 +15,7 @@ SMALL = ["--set", "model.num_blocks=4", "--set", "model.width_multiplier=0.25",
 
 @pytest.fixture
 def tool(monkeypatch):
-    monkeypatch.syspath_prepend(str(TOOLS))          # the tools import their _common helper
+    monkeypatch.syspath_prepend(str(TOOLS))          # the tools import their _cli helper
     spec = importlib.util.spec_from_file_location("model_summary", TOOLS / "model_summary.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

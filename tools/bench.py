@@ -47,7 +47,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import run_main
+from _cli import run_main
 
 ARCHS = ("combined", "separate")
 PRECISIONS = ("float32", "mixed_bfloat16")

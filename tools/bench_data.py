@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from _common import run_main
+from _cli import run_main
 
 
 def write_fake_root(root: Path, frames: int = 40, width: int = 1242, height: int = 375,

@@ -16,7 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
-from _common import run_main
+from _cli import run_main
 
 
 def _model_args(p, required=True):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from _common import run_main
+from _cli import run_main
 
 
 def main(argv=None):

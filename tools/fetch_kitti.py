@@ -28,9 +28,9 @@ import urllib.request
 import zipfile
 from pathlib import Path
 
-from _common import run_main
+from _cli import run_main
 
-from st_monodepth.data.kitti import read_split  # noqa: E402  (path set up by _common)
+from st_monodepth.data.kitti import read_split  # noqa: E402  (path set up by _cli)
 
 BASE_URL = "https://s3.eu-central-1.amazonaws.com/avg-kitti/raw_data"
 ODOMETRY_URLS = [

@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from _common import run_main
+from _cli import run_main
 
 from st_monodepth.data.synthetic import PROFILES, SyntheticConfig, generate
 

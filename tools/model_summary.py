@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from _common import add_config_args, load_config, run_main
+from _cli import add_config_args, load_config, run_main
 
 
 def summarise(cfg, arch: str | None, height: int | None, width: int | None,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from _common import add_config_args, load_config, run_main
+from _cli import add_config_args, load_config, run_main
 
 
 def parse_args(argv=None):
