@@ -326,8 +326,11 @@ def bilinear_sample(image, coords):
     y0f = tf.stop_gradient(tf.floor(y))
     wx = (x - x0f)[..., None]
     wy = (y - y0f)[..., None]
-    x0 = tf.cast(x0f, tf.int32)
-    y0 = tf.cast(y0f, tf.int32)
+    # NaN coordinates survive the float clamp and cast to INT_MIN, which the CPU gather
+    # rejects; clamped indices give a NaN sample instead (through the weights), so a
+    # non-finite batch reaches the trainer's NaN guard rather than crashing the step.
+    x0 = tf.clip_by_value(tf.cast(x0f, tf.int32), 0, width - 1)
+    y0 = tf.clip_by_value(tf.cast(y0f, tf.int32), 0, height - 1)
     # At the last column/row the weight of the second tap is exactly 0, so clamping it is exact.
     x1 = tf.minimum(x0 + 1, width - 1)
     y1 = tf.minimum(y0 + 1, height - 1)
@@ -367,7 +370,7 @@ def sample_horizontal(image, shift_px):
     x = tf.clip_by_value(x, 0.0, tf.cast(width - 1, cdtype))
     x0f = tf.stop_gradient(tf.floor(x))
     wx = tf.cast((x - x0f)[..., None], image.dtype)
-    x0 = tf.cast(x0f, tf.int32)
+    x0 = tf.clip_by_value(tf.cast(x0f, tf.int32), 0, width - 1)    # NaN-safe (see above)
     x1 = tf.minimum(x0 + 1, width - 1)
     # Per-row gathers (batch_dims=2): rows stay exact and the backward pass is much cheaper
     # than a scatter into a flattened image.

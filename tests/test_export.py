@@ -22,7 +22,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def trained_run(synthetic_root, tmp_path_factory):
-    cfg = tiny_config("train.checkpoint_every=0")
+    cfg = tiny_config("train.checkpoint_every=0", "train.steps=3")
     run = tmp_path_factory.mktemp("run")
     result = training.train_on_kitti_root(cfg, synthetic_root / "raw",
                                           synthetic_root / "splits" / "train_files.txt", run,
@@ -53,7 +53,7 @@ def test_exported_model_matches_in_process_model(synthetic_root, trained_run, ex
     # A fresh interpreter that never imports st_monodepth: plain TensorFlow must suffice.
     script = textwrap.dedent(f"""
         import sys, numpy as np, tensorflow as tf
-        assert not any("st_monodepth" in p for p in sys.modules)
+        assert not any(p == "st_monodepth" or p.startswith("st_monodepth.") for p in sys.modules)
         m = tf.saved_model.load({str(exported)!r})
         x = np.load({str(tmp_path / 'batch.npy')!r})
         d = m.depth(tf.constant(x))

@@ -433,3 +433,14 @@ def test_inverse_warp_is_exact_on_arendered_pair():
                 _warp_error(intr, target, depth, source, T_trans)[0],
                 _warp_error(wrong_k, target, depth, source, T)[0]):
         assert err > 4 * err_gt, (err, err_gt)
+
+
+def test_samplers_turn_nan_coordinates_into_nan_samples_not_errors():
+    # A NaN batch must reach the trainer's non-finite guard; an out-of-range gather index
+    # (NaN cast to int32) would abort the step instead.
+    image = tf.random.uniform([1, 4, 6, 2])
+    coords = tf.constant(np.full([1, 4, 6, 2], np.nan, np.float32))
+    out, _ = g.bilinear_sample(image, coords)
+    assert np.isnan(out.numpy()).all()
+    shift = tf.constant(np.full([1, 4, 6], np.nan, np.float32))
+    assert np.isnan(g.sample_horizontal(image, shift).numpy()).all()
