@@ -53,7 +53,9 @@ def test_exported_model_matches_in_process_model(synthetic_root, trained_run, ex
     # A fresh interpreter that never imports st_monodepth: plain TensorFlow must suffice.
     script = textwrap.dedent(f"""
         import sys, numpy as np, tensorflow as tf
-        assert not any(p == "st_monodepth" or p.startswith("st_monodepth.") for p in sys.modules)
+        # (the editable install's import hook "__editable___st_monodepth..." may be loaded)
+        project = lambda: [p for p in sys.modules if p.split(".")[0] == "st_monodepth"]
+        assert not project()
         m = tf.saved_model.load({str(exported)!r})
         x = np.load({str(tmp_path / 'batch.npy')!r})
         d = m.depth(tf.constant(x))
@@ -64,7 +66,7 @@ def test_exported_model_matches_in_process_model(synthetic_root, trained_run, ex
                  depth_float=d_float["depth"].numpy(), T=mo["T_t_prime_to_t"].numpy(),
                  K=mo["intrinsics"].numpy(), sig=sig["depth"].numpy(),
                  baseline=m.baseline_m.numpy())
-        assert "st_monodepth" not in " ".join(sys.modules)
+        assert not project(), project()
         print("OK")
     """)
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300,
