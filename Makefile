@@ -8,6 +8,9 @@ EXTRAS ?= dev,cpu
 SCALE  ?= cpu
 KITTI_RAW  ?=
 KITTI_ODOM ?=
+# A finished training run for table1/table2/figures to evaluate instead of training one
+# (e.g. RUN=runs/demo/run after `make demo`).
+RUN ?=
 PYTEST_ARGS ?=
 
 .PHONY: install test test-fast demo bench bench-quick table1 table2 intrinsics-study loss-curves figures experiments clean
@@ -39,10 +42,10 @@ bench-quick: $(STAMP)
 	$(PY) tools/bench.py --json results/bench_quick.json --quick
 
 table1: $(STAMP)
-	$(PY) experiments/table1.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW))
+	$(PY) experiments/table1.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW)) $(if $(RUN),--run $(RUN))
 
 table2: $(STAMP)
-	$(PY) experiments/table2.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW)) $(if $(KITTI_ODOM),--kitti-odom $(KITTI_ODOM))
+	$(PY) experiments/table2.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW)) $(if $(RUN),--run $(RUN)) $(if $(KITTI_ODOM),--kitti-odom $(KITTI_ODOM))
 
 intrinsics-study: $(STAMP)
 	$(PY) experiments/intrinsics_study.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW))
@@ -52,7 +55,7 @@ loss-curves: $(STAMP)
 
 ## Qualitative depth figure (paper Fig. 4 analogue) from the Table I model.
 figures: $(STAMP)
-	$(PY) experiments/figures.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW))
+	$(PY) experiments/figures.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW)) $(if $(RUN),--run $(RUN))
 
 experiments: table1 table2 intrinsics-study loss-curves figures
 

@@ -29,7 +29,8 @@ Sections (and JSON keys):
   backward, update).
 * ``peak_rss_mb``: peak resident memory of this process (and after each section).
 
-``--quick`` (under 2 minutes here) times the cpu size only and fewer steps; ``--tiny`` uses
+``--quick`` times the cpu size only, three of the four (arch, precision) variants, fp32
+inference and no breakdown; ``--tiny`` uses
 toy sizes for the test suite (its figures mean nothing). ``--trace DIR`` writes a TF
 profiler trace of a few fp32 combined steps of the largest size (open with TensorBoard's
 profile plugin) to see where the time goes.
@@ -289,6 +290,14 @@ def size_configs(quick: bool, tiny: bool) -> dict:
     return sizes
 
 
+def train_variants(quick: bool) -> list[tuple[str, str]]:
+    """(arch, precision) pairs timed: all four, or with ``quick`` the three that give both
+    ratios (tracing each train step costs ~30 s here, which is most of the quick budget)."""
+    if quick:
+        return [("combined", "float32"), ("separate", "float32"), ("combined", "mixed_bfloat16")]
+    return [(a, p) for a in ARCHS for p in PRECISIONS]
+
+
 def summarise(report: dict) -> dict:
     """The headline ratios from the measured sections (keys documented in the module)."""
     ceiling = report["ceiling"]["ceiling_gflops_fp32"]
@@ -357,22 +366,22 @@ def run(quick: bool = False, tiny: bool = False, trace_dir: str | None = None,
     sizes = size_configs(quick, tiny)
     largest = next(iter(sizes))
     for size, base in sizes.items():
-        steps = 2 if tiny else (4 if size == "paper" else 8 if quick else 20)
-        for arch in ARCHS:
-            for prec in PRECISIONS:
-                cfg = base.override([f"model.arch={arch}", f"train.precision={prec}"])
-                log(f"train step {size} {cfg.data.width}x{cfg.data.height} {arch} {prec} ...")
-                trace = (trace_dir if trace_dir and size == largest and arch == "combined"
-                         and prec == "float32" else None)
-                r = bench_train_step(cfg, steps=steps, warmup=1 if small else 2,
-                                     count_flops=(prec == "float32"), trace_dir=trace)
-                r["size"] = size
-                report["train"].append(r)
-                log(f"  {r['step_s']:.3f} s/step, {r['samples_per_s']:.2f} samples/s")
-        log(f"step breakdown {size} combined float32 ...")
-        report.setdefault("breakdown", {})[size] = bench_step_breakdown(
-            base.override(["model.arch=combined", "train.precision=float32"]),
-            repeats=2 if tiny else (3 if size == "paper" else 5 if quick else 10))
+        steps = 2 if tiny else (4 if size == "paper" else 5 if quick else 20)
+        for arch, prec in train_variants(quick):
+            cfg = base.override([f"model.arch={arch}", f"train.precision={prec}"])
+            log(f"train step {size} {cfg.data.width}x{cfg.data.height} {arch} {prec} ...")
+            trace = (trace_dir if trace_dir and size == largest and arch == "combined"
+                     and prec == "float32" else None)
+            r = bench_train_step(cfg, steps=steps, warmup=1 if small else 2,
+                                 count_flops=(prec == "float32"), trace_dir=trace)
+            r["size"] = size
+            report["train"].append(r)
+            log(f"  {r['step_s']:.3f} s/step, {r['samples_per_s']:.2f} samples/s")
+        if not quick:
+            log(f"step breakdown {size} combined float32 ...")
+            report.setdefault("breakdown", {})[size] = bench_step_breakdown(
+                base.override(["model.arch=combined", "train.precision=float32"]),
+                repeats=2 if tiny else (3 if size == "paper" else 10))
         report["rss_mb"][f"after_train_{size}"] = peak_rss_mb()
     # FLOPs do not depend on precision: bf16 rows get the fp32 count of the same graph.
     for r in report["train"]:
@@ -384,7 +393,7 @@ def run(quick: bool = False, tiny: bool = False, trace_dir: str | None = None,
         tmp = Path(tmp)
         infer_cfg = next(iter(size_configs(False, tiny).values()))   # paper: 256x512
         report["infer_ms"] = {}
-        for prec in PRECISIONS:
+        for prec in PRECISIONS[:1] if quick else PRECISIONS:
             log(f"inference {infer_cfg.data.width}x{infer_cfg.data.height} {prec} ...")
             cfg = infer_cfg.override([f"train.precision={prec}"])
             report["infer_ms"][prec] = bench_inference(cfg, tmp / f"model_{prec}",
@@ -439,7 +448,7 @@ def format_table(report: dict) -> str:
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--json", metavar="FILE", help="write the full report as JSON here")
-    p.add_argument("--quick", action="store_true", help="cpu size only, fewer repeats (< 2 min)")
+    p.add_argument("--quick", action="store_true", help="cpu size only, fewer variants and repeats")
     p.add_argument("--tiny", action="store_true", help="toy sizes for the test suite")
     p.add_argument("--trace", metavar="DIR", help="write a TF profiler trace of a few steps")
     return p.parse_args(argv)
