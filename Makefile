@@ -13,7 +13,7 @@ KITTI_ODOM ?=
 RUN ?=
 PYTEST_ARGS ?=
 
-.PHONY: install test test-fast demo bench bench-quick table1 table2 intrinsics-study loss-curves figures experiments clean
+.PHONY: install test test-all demo bench bench-quick table1 table2 intrinsics-study loss-curves figures experiments clean
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -23,13 +23,15 @@ $(STAMP): setup.cfg pyproject.toml
 
 install: $(STAMP)
 
-## The test command (CI runs exactly this).
+## The test command (CI runs exactly this): everything but the tests marked slow, about
+## 18 minutes on a 2-core machine with the install. The slow ones (end-to-end learning and
+## bench checks, another ~8 minutes) would take CI close to its 30-minute limit.
 test: $(STAMP)
-	$(PY) -m pytest -q $(PYTEST_ARGS)
-
-## Fast tests only (skips the slow end-to-end learning checks).
-test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow" $(PYTEST_ARGS)
+
+## Every test, the slow end-to-end checks included (~26 minutes here on a fresh clone).
+test-all: $(STAMP)
+	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 ## The main command: synthetic data -> train (cpu preset) -> evaluate -> export -> infer -> report.
 demo: $(STAMP)

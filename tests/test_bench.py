@@ -70,3 +70,13 @@ def test_tiny_run_writes_the_documented_keys(tmp_path):
     b = report["breakdown"]["tiny"]
     assert b["forward_s"] > 0 and b["forward_loss_grad_s"] > b["forward_s"]
     assert report["peak_rss_mb"] > 100
+
+
+def test_size_selection():
+    assert list(bench.size_configs(quick=True, tiny=False)) == ["cpu"]
+    assert list(bench.size_configs(quick=False, tiny=False)) == ["paper", "cpu"]
+    paper = bench.size_configs(quick=False, tiny=False, names=("paper",))["paper"]
+    assert (paper.data.height, paper.data.width) == (256, 512)
+    with pytest.raises(ValueError, match="unknown size"):
+        bench.size_configs(quick=False, tiny=False, names=("gpu",))
+    assert len(bench.train_variants(quick=True)) == 3 and len(bench.train_variants(False)) == 4

@@ -277,17 +277,22 @@ def bench_pipeline(data_cfg, batch: int, root: Path, split: Path, batches: int) 
 # --------------------------------------------------------------------------------------------
 # The run
 # --------------------------------------------------------------------------------------------
-def size_configs(quick: bool, tiny: bool) -> dict:
-    """``{size name: Config}`` with the preset's model and resolution."""
+SIZES = ("paper", "cpu")
+
+
+def size_configs(quick: bool, tiny: bool, names: tuple[str, ...] | None = None) -> dict:
+    """``{size name: Config}`` with the preset's model and resolution: ``names`` (default
+    both, or only ``cpu`` with ``quick``), or one toy size with ``tiny``."""
     from st_monodepth.config import Config
     if tiny:
         cfg = Config.load("cpu").override(["data.height=32", "data.width=64", "model.num_blocks=5",
                                            "train.batch_size=2", "loss.num_scales=2"])
         return {"tiny": cfg}
-    sizes = {"cpu": Config.load("cpu")}
-    if not quick:
-        sizes = {"paper": Config.load("paper"), **sizes}
-    return sizes
+    names = names or (("cpu",) if quick else SIZES)
+    unknown = set(names) - set(SIZES)
+    if unknown:
+        raise ValueError(f"unknown size(s) {sorted(unknown)}; sizes are {list(SIZES)}")
+    return {n: Config.load(n) for n in SIZES if n in names}
 
 
 def train_variants(quick: bool) -> list[tuple[str, str]]:
@@ -350,6 +355,7 @@ def machine_info() -> dict:
 
 
 def run(quick: bool = False, tiny: bool = False, trace_dir: str | None = None,
+        sizes: tuple[str, ...] | None = None,
         log=lambda s: print(s, file=sys.stderr, flush=True)) -> dict:
     import dataclasses
     from bench_data import write_fake_root
@@ -363,7 +369,7 @@ def run(quick: bool = False, tiny: bool = False, trace_dir: str | None = None,
                                         repeats=2 if tiny else 5)
     report["rss_mb"]["after_ceiling"] = peak_rss_mb()
     report["train"] = []
-    sizes = size_configs(quick, tiny)
+    sizes = size_configs(quick, tiny, sizes)
     largest = next(iter(sizes))
     for size, base in sizes.items():
         steps = 2 if tiny else (4 if size == "paper" else 5 if quick else 20)
@@ -451,13 +457,16 @@ def parse_args(argv=None):
     p.add_argument("--quick", action="store_true", help="cpu size only, fewer variants and repeats")
     p.add_argument("--tiny", action="store_true", help="toy sizes for the test suite")
     p.add_argument("--trace", metavar="DIR", help="write a TF profiler trace of a few steps")
+    p.add_argument("--sizes", help=f"comma-separated subset of {','.join(SIZES)} to time "
+                                   "(default: both; cpu with --quick)")
     return p.parse_args(argv)
 
 
 def main(argv=None):
     args = parse_args(argv)
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-    report = run(quick=args.quick, tiny=args.tiny, trace_dir=args.trace)
+    sizes = tuple(x.strip() for x in args.sizes.split(",") if x.strip()) if args.sizes else None
+    report = run(quick=args.quick, tiny=args.tiny, trace_dir=args.trace, sizes=sizes)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
