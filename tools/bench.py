@@ -38,6 +38,7 @@ profile plugin) to see where the time goes.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -136,20 +137,36 @@ def count_graph_flops(concrete_fn) -> int:
     return total
 
 
-def bench_train_step(cfg, steps: int, warmup: int = 2, count_flops: bool = True,
-                     trace_dir: str | None = None) -> dict:
-    """Seconds per full training step of ``cfg`` (its arch, precision, size and batch)."""
+@contextlib.contextmanager
+def _model_precision(cfg):
+    """Keras' global dtype policy set to ``cfg.train.precision`` while models are built and
+    traced, float32 again afterwards (the next measurement starts from the default)."""
+    from st_monodepth.training import set_precision
+    set_precision(cfg.train.precision)
+    try:
+        yield
+    finally:
+        set_precision("float32")
+
+
+def _train_setup(cfg):
+    """A freshly seeded model of ``cfg``, its train step and a random batch."""
     import keras
     import tensorflow as tf
     from st_monodepth.model import build_model
-    from st_monodepth.training import TrainStep, make_optimizers, set_precision
-    set_precision(cfg.train.precision)
-    try:
-        keras.utils.set_random_seed(0)
-        strategy = tf.distribute.get_strategy()
-        model = build_model(cfg.model, cfg.data.height, cfg.data.width, seed=0)
-        step = TrainStep(model, make_optimizers(model, cfg.train), cfg, strategy)
-        batch = random_batch(cfg)
+    from st_monodepth.training import TrainStep, make_optimizers
+    keras.utils.set_random_seed(0)
+    model = build_model(cfg.model, cfg.data.height, cfg.data.width, seed=0)
+    step = TrainStep(model, make_optimizers(model, cfg.train), cfg, tf.distribute.get_strategy())
+    return model, step, random_batch(cfg)
+
+
+def bench_train_step(cfg, steps: int, warmup: int = 2, count_flops: bool = True,
+                     trace_dir: str | None = None) -> dict:
+    """Seconds per full training step of ``cfg`` (its arch, precision, size and batch)."""
+    import tensorflow as tf
+    with _model_precision(cfg):
+        model, step, batch = _train_setup(cfg)
         t0 = time.perf_counter()
         terms, _, finite = step(batch, 1.0)
         first_s = time.perf_counter() - t0
@@ -171,25 +188,16 @@ def bench_train_step(cfg, steps: int, warmup: int = 2, count_flops: bool = True,
             fn = step._compute.get_concrete_function(batch, tf.constant(1.0))
             result["step_gflops"] = count_graph_flops(fn) / 1e9
         return result
-    finally:
-        set_precision("float32")
 
 
 def bench_step_breakdown(cfg, repeats: int) -> dict:
     """Where a training step's time goes: median seconds of the forward pass alone, forward
     plus the paper loss, forward + loss + gradients, and the whole step (the difference is
     the all-reduce bookkeeping and the Adam update)."""
-    import keras
     import tensorflow as tf
     from st_monodepth import losses
-    from st_monodepth.model import build_model
-    from st_monodepth.training import TrainStep, make_optimizers, set_precision
-    set_precision(cfg.train.precision)
-    try:
-        keras.utils.set_random_seed(0)
-        model = build_model(cfg.model, cfg.data.height, cfg.data.width, seed=0)
-        step = TrainStep(model, make_optimizers(model, cfg.train), cfg, tf.distribute.get_strategy())
-        batch = random_batch(cfg)
+    with _model_precision(cfg):
+        model, step, batch = _train_setup(cfg)
         offsets = cfg.data.src_offsets
         forward = tf.function(lambda b: model(b["left"], training=True, src_offsets=offsets)
                               ["intrinsics"], jit_compile=False)
@@ -215,8 +223,6 @@ def bench_step_breakdown(cfg, repeats: int) -> dict:
         out["backward_s"] = out["forward_loss_grad_s"] - out["forward_loss_s"]
         out["update_s"] = out["step_s"] - out["forward_loss_grad_s"]
         return out
-    finally:
-        set_precision("float32")
 
 
 # --------------------------------------------------------------------------------------------
@@ -229,15 +235,11 @@ def bench_inference(cfg, out_dir: Path, repeats: int) -> dict:
     import tensorflow as tf
     from st_monodepth.export import export_saved_model
     from st_monodepth.model import build_model
-    from st_monodepth.training import set_precision
     h, w = cfg.data.height, cfg.data.width
-    set_precision(cfg.train.precision)
-    try:
+    with _model_precision(cfg):
         model = build_model(cfg.model, h, w, seed=0)
         model.build_variables()
         export_saved_model(model, out_dir, 0.54, [0.58 * w, 1.92 * h, 0.5 * w, 0.5 * h], h, w)
-    finally:
-        set_precision("float32")
     loaded = tf.saved_model.load(str(out_dir))
     rng = np.random.default_rng(0)
     frame = tf.constant(rng.integers(0, 256, (1, h, w, 3), dtype=np.uint8))
