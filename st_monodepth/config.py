@@ -108,7 +108,9 @@ class TrainConfig:
     # intrinsics only get a useful gradient once the pose head predicts rotation, and drift
     # along the loss's flat directions before that.
     lr_start_steps: dict[str, int] = field(default_factory=dict)
-    precision: str = "float32"        # "float32" or "mixed_bfloat16"
+    # "auto" (bfloat16 where the device has it natively, see runtime.py), "float32" or
+    # "mixed_bfloat16".
+    precision: str = "auto"
     seed: int = 0
     log_every: int = 50
     image_every: int = 500            # TensorBoard disparity images
@@ -118,6 +120,7 @@ class TrainConfig:
     keep_checkpoints: int = 3
     on_nonfinite: str = "stop"        # "stop" (keep last good checkpoint) or "skip" the batch
     strategy: str = "default"         # "default", "mirrored" or "multiworker"
+    jit_compile: bool = False         # compile the train step with XLA
 
 
 @dataclass

@@ -79,7 +79,7 @@ class DepthMotionModule(tf.Module):
                 "rotation": rot, "translation": trans,
                 "intrinsics": geometry.scale_intrinsics(intr, sx, sy)}
 
-    @tf.function(jit_compile=False)  # the argmax pooling has no XLA kernel
+    @tf.function(jit_compile=False)
     def depth(self, image):
         return self._depth(image)
 

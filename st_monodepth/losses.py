@@ -50,21 +50,26 @@ _MIN_FOCAL_PX = 1e-2
 _REFLECT_1 = [[0, 0], [1, 1], [1, 1], [0, 0]]
 
 
+def _box3_valid(padded):
+    """Mean of the 3x3 windows of ``[N, H+2, W+2, C]`` -> ``[N, H, W, C]``, as two separable
+    sums of shifted slices (about 3x faster forward+backward than ``avg_pool2d`` here)."""
+    rows = padded[:, :-2] + padded[:, 1:-1] + padded[:, 2:]
+    return (rows[:, :, :-2] + rows[:, :, 1:-1] + rows[:, :, 2:]) * (1.0 / 9.0)
+
+
 @tf.custom_gradient
 def _box3(images):
     """3x3 mean of reflect-padded ``[N, H, W, C]`` -> same shape.
 
     Hand-written gradient: the adjoint of a stride-1 3x3 mean is the same mean over the
-    zero-padded gradient, followed by folding the reflected border back (MirrorPadGrad). That
-    is ~2x cheaper on CPU than the generic AvgPoolGrad the autodiff would use, and this is the
-    most expensive part of the loss.
+    zero-padded gradient, followed by folding the reflected border back (MirrorPadGrad).
+    Autodiff would instead pad the upstream gradient once per slice (six StridedSliceGrads),
+    and this is the most expensive part of the loss.
     """
-    padded = tf.pad(images, _REFLECT_1, mode="REFLECT")
-    out = tf.nn.avg_pool2d(padded, ksize=3, strides=1, padding="VALID")
+    out = _box3_valid(tf.pad(images, _REFLECT_1, mode="REFLECT"))
 
     def grad(upstream):
-        spread = tf.nn.avg_pool2d(tf.pad(upstream, [[0, 0], [2, 2], [2, 2], [0, 0]]), ksize=3,
-                                  strides=1, padding="VALID")
+        spread = _box3_valid(tf.pad(upstream, [[0, 0], [2, 2], [2, 2], [0, 0]]))
         return tf.raw_ops.MirrorPadGrad(input=spread, paddings=_REFLECT_1, mode="REFLECT")
 
     return out, grad

@@ -13,9 +13,10 @@ widths ``C_1..C_N`` and kernels ``k_1..k_N``:
 
 * Encoder block i: conv ``k_i`` stride 2 ``C_{i-1} -> C_i`` + ReLU, conv ``k_i`` stride 1
   ``C_i -> C_i`` + ReLU, zero ("same") padding, exactly as in the paper. The pooling indices
-  the decoder needs are the 2x2 argmax of each block's stride-1 pre-activation ``q_i`` (before
-  the ReLU; ReLU is monotonic, so the maxima are the same but there are no ties among zeros).
-  They cost one argmax pool per block and no convolution.
+  the decoder needs are the 2x2 maxima of each block's stride-1 pre-activation ``q_i`` (before
+  the ReLU; ReLU is monotonic, so the maxima are the same but there are no ties among zeros),
+  kept as a boolean mask (:mod:`st_monodepth.layers`: XLA- and LiteRT-friendly, tie rule
+  there). They cost one max pool and one comparison per block and no convolution.
 * Decoder block i (mirrors encoder block i, from ``H_i`` back to ``H_{i-1}``): transposed conv
   ``k_i`` stride 1 ``C_i -> C_{i-1}`` + ReLU (mirrors the stride-1 conv), then an *index-guided
   stride-2 transposed conv* (mirrors the strided conv): max-unpool with the indices of
@@ -32,8 +33,8 @@ widths ``C_1..C_N`` and kernels ``k_1..k_N``:
 All convolutions and hidden FC layers are He-initialised for ReLU with the fan-in they really
 see; the output layers run in float32 under mixed precision.
 
-No XLA: the argmax pooling has no XLA kernel, so every ``tf.function`` around this model must
-use ``jit_compile=False`` (XLA is also 1.4-1.7x slower on this CPU).
+Every op of the network has an XLA kernel and a LiteRT builtin (no argmax pooling, no
+scatter), so it can be compiled with ``jit_compile=True`` and converted without Flex ops.
 """
 from __future__ import annotations
 
@@ -48,7 +49,7 @@ import tensorflow as tf
 
 from .geometry import rotation_matrix as _rotation_matrix
 from .config import ModelConfig, scaled_widths
-from .layers import MaxPoolWithArgmax, MaxUnpool
+from .layers import MaxPoolMask, MaskedUnpool
 
 __all__ = ["STMonoDepth", "build_model", "count_parameters", "forward_gflops",
            "flops_breakdown", "architecture_plan", "motion_feature_width", "profiled_flops",
@@ -162,9 +163,10 @@ class DepthEncoder(keras.layers.Layer):
     """``num_blocks`` blocks of (conv stride 2 + ReLU, conv stride 1 + ReLU).
 
     ``call(images [N, H, W, 3], with_indices=True)`` returns ``(latent, skips)``: ``latent``
-    ``[N, H/2^n, W/2^n, C_n]`` and, per block i = 1..n-1, ``(argmax, pre_pool_shape)`` of the
-    2x2 argmax pool of that block's stride-1 pre-activation ``[N, H/2^i, W/2^i, C_i]``
-    (empty list when ``with_indices=False``, e.g. for the motion-only path).
+    ``[N, H/2^n, W/2^n, C_n]`` and, per block i = 1..n-1, the max-pooling mask (the SegNet
+    "indices", see :mod:`st_monodepth.layers`) of that block's stride-1 pre-activation,
+    ``[N, H/2^i, W/2^i, C_i]`` bool (empty list when ``with_indices=False``, e.g. for the
+    motion-only path).
     """
 
     def __init__(self, widths, kernels, seeds: _Seeds, **kwargs):
@@ -175,12 +177,12 @@ class DepthEncoder(keras.layers.Layer):
             strided.append(keras.layers.Conv2D(
                 c, k, strides=2, padding="same", activation="relu",
                 kernel_initializer=_he(seeds), name=f"block{i}_conv_s2"))
-            # No activation here: the pre-activation is what the argmax pool reads.
+            # No activation here: the pre-activation is what the max-pool mask reads.
             convs.append(keras.layers.Conv2D(
                 c, k, strides=1, padding="same", kernel_initializer=_he(seeds),
                 name=f"block{i}_conv_s1"))
         self.strided, self.convs = _keep(self, strided), _keep(self, convs)
-        self.pools = _keep(self, [MaxPoolWithArgmax(name=f"block{i}_argmax")
+        self.pools = _keep(self, [MaxPoolMask(name=f"block{i}_maxmask")
                                   for i in range(1, len(self.widths))])
 
     def call(self, images, with_indices: bool = True):
@@ -189,8 +191,8 @@ class DepthEncoder(keras.layers.Layer):
         for i, (strided, conv) in enumerate(zip(self.strided, self.convs)):
             pre = conv(strided(x))
             if with_indices and i < last:
-                _, argmax = self.pools[i](pre)
-                skips.append((argmax, tf.shape(pre)))
+                _, mask = self.pools[i](pre)
+                skips.append(mask)
             x = keras.ops.relu(pre)
         return x, skips
 
@@ -221,7 +223,7 @@ class DepthDecoder(keras.layers.Layer):
                 c_out, k, strides=1, padding="same", activation="relu",
                 kernel_initializer=_he(seeds, transposed=True), name=f"block{i}_deconv_s1"))
             if i > 1:
-                unpools.append(MaxUnpool(name=f"block{i}_unpool"))
+                unpools.append(MaskedUnpool(name=f"block{i}_unpool"))
                 expand.append(keras.layers.Conv2DTranspose(
                     c_out, k, strides=1, padding="same", activation="relu",
                     kernel_initializer=_he(seeds, transposed=True, sparsity=0.25),
@@ -252,8 +254,7 @@ class DepthDecoder(keras.layers.Layer):
             t = self.reduce[j](y)
             coarser = disps.get(i)                             # disparity at scale i, if any
             if i > 1:
-                argmax, pre_shape = skips[i - 2]
-                u = self.unpools[j](t, argmax, output_shape=pre_shape)
+                u = self.unpools[j](t, skips[i - 2])
                 if coarser is not None:
                     u = keras.ops.concatenate(
                         [u, keras.ops.cast(self.upsample(coarser), u.dtype)], axis=-1)
@@ -341,7 +342,6 @@ class STMonoDepth(keras.Model):
     The encoder and decoder run once on all B*F frames; ``depth`` and ``motion`` are the
     sub-networks used by export. H and W must be divisible by ``2**num_blocks``; the model is
     built for ``(height, width)`` but runs at any such size (intrinsics follow the input size).
-    Never compile or wrap it with ``jit_compile=True`` (no XLA kernel for the argmax pool).
     """
 
     def __init__(self, cfg: ModelConfig, height: int, width: int, seed: int | None = 0,

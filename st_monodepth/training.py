@@ -30,6 +30,7 @@ import keras
 
 from .config import Config, TrainConfig
 from . import losses as losses_lib
+from .runtime import make_strategy, set_precision  # noqa: F401  (re-exported)
 
 PARAMETER_GROUPS = ("encoder", "decoder", "pose_cnn", "motion_code", "translation", "rotation",
                     "intrinsics")
@@ -41,32 +42,8 @@ class NonFiniteLossError(RuntimeError):
 
 
 # --------------------------------------------------------------------------------------------
-# Precision, strategy, schedule, optimisers
+# Schedule, optimisers (precision and strategy: runtime.py)
 # --------------------------------------------------------------------------------------------
-def set_precision(policy: str) -> None:
-    """Set the global Keras dtype policy before the model is built."""
-    if policy not in ("float32", "mixed_bfloat16"):
-        raise ValueError(f"train.precision must be 'float32' or 'mixed_bfloat16', got {policy!r}")
-    keras.mixed_precision.set_global_policy(policy)
-
-
-def make_strategy(name: str) -> tf.distribute.Strategy:
-    """``default`` (one device), ``mirrored`` (all local GPUs, or all logical CPUs when there
-    are no GPUs) or ``multiworker`` (hosts described by the ``TF_CONFIG`` environment)."""
-    if name == "default":
-        return tf.distribute.get_strategy()
-    if name == "mirrored":
-        gpus = tf.config.list_logical_devices("GPU")
-        devices = [d.name for d in gpus] or [d.name for d in tf.config.list_logical_devices("CPU")]
-        return tf.distribute.MirroredStrategy(devices)
-    if name == "multiworker":
-        if "TF_CONFIG" not in os.environ:
-            raise ValueError("train.strategy=multiworker needs the TF_CONFIG environment variable "
-                             "describing the cluster (see the TensorFlow distributed guide)")
-        return tf.distribute.MultiWorkerMirroredStrategy()
-    raise ValueError(f"train.strategy must be default, mirrored or multiworker, got {name!r}")
-
-
 @keras.saving.register_keras_serializable("st_monodepth")
 class LearningRate(keras.optimizers.schedules.LearningRateSchedule):
     """Linear warm-up, then constant / exponential / step decay, times a group multiplier."""
@@ -159,34 +136,46 @@ def _motion_stats(outputs) -> dict[str, tf.Tensor]:
 
 
 class TrainStep:
-    """The distributed train step: forward, paper loss, all-reduce, clip, guarded update.
+    """The train step: forward, paper loss, all-reduce, clip, guarded update.
 
     Gradients are all-reduced here (not inside the optimiser) so that global-norm clipping
     and the non-finite check see the gradient of the global batch, exactly as on one device.
     Keras optimisers all-reduce (sum) again inside ``apply`` when called in a replica context,
     so the summed gradient is handed over divided by the replica count.
 
-    The update runs as a second ``strategy.run`` only when the host has seen a finite loss
-    and gradient: a ``tf.cond`` around ``optimizer.apply`` would be simpler but cannot cross
-    the optimiser's synchronisation point inside a replica context (MirroredStrategy
-    refuses it), and applying zeros instead would still move Adam's moments.
+    Two ways to gate the update on a finite loss and gradient:
+
+    * one device (the default strategy): a single ``tf.function`` whose ``tf.cond`` skips
+      ``optimizer.apply``, so a step is one graph call with no host round trip;
+    * mirrored / multi-worker: the update runs as a second ``strategy.run`` only when the
+      host has seen a finite step, because a ``tf.cond`` around ``optimizer.apply`` cannot
+      cross the optimiser's synchronisation point inside a replica context (MirroredStrategy
+      refuses it). Applying zeros instead would still move Adam's moments.
+
+    ``jit_compile`` compiles the step with XLA (the network has no argmax ops, see
+    :mod:`st_monodepth.layers`).
     """
 
-    def __init__(self, model, optimizers, cfg: Config, strategy: tf.distribute.Strategy):
+    def __init__(self, model, optimizers, cfg: Config, strategy: tf.distribute.Strategy,
+                 jit_compile: bool | None = None):
         self.model, self.optimizers, self.cfg, self.strategy = model, optimizers, cfg, strategy
         self.variables = [v for _, vs in optimizers for v in vs]
-        # MaxPoolWithArgmax has no XLA kernel, so these must stay un-jitted (XLA is also
-        # slower on this CPU); see docs/architecture.md.
-        self._compute = tf.function(self._distributed_compute, jit_compile=False,
-                                    reduce_retracing=True)
-        self._apply = tf.function(self._distributed_apply, jit_compile=False)
+        jit = cfg.train.jit_compile if jit_compile is None else bool(jit_compile)
+        self.single_device = strategy.num_replicas_in_sync == 1 and not isinstance(
+            strategy, (tf.distribute.MirroredStrategy, tf.distribute.MultiWorkerMirroredStrategy))
+        if self.single_device:
+            self._step = tf.function(self._fused_step, jit_compile=jit, reduce_retracing=True)
+        else:
+            self._compute = tf.function(self._distributed_compute, jit_compile=jit,
+                                        reduce_retracing=True)
+            self._apply = tf.function(self._distributed_apply, jit_compile=jit)
 
     def _replica_compute(self, batch, temporal_weight):
         ctx = tf.distribute.get_replica_context()
         n = tf.cast(ctx.num_replicas_in_sync, tf.float32)
         with tf.GradientTape() as tape:
             outputs = self.model(batch["left"], training=True,
-                                     src_offsets=self.cfg.data.src_offsets)
+                                 src_offsets=self.cfg.data.src_offsets)
             loss, terms = losses_lib.total_loss(batch, outputs, self.cfg.loss, temporal_weight)
             scaled = loss / n
         grads = tape.gradient(scaled, self.variables)
@@ -210,6 +199,16 @@ class TrainStep:
         terms["grad_norm"] = gnorm
         return grads, terms, intr, finite
 
+    def _fused_step(self, batch, temporal_weight):
+        grads, terms, intr, finite = self._replica_compute(batch, temporal_weight)
+
+        def apply():
+            self._replica_apply(grads)
+            return tf.constant(True)
+
+        tf.cond(finite, apply, lambda: tf.constant(False))
+        return terms, intr, finite
+
     def _distributed_compute(self, batch, temporal_weight):
         return self.strategy.run(self._replica_compute, args=(batch, temporal_weight))
 
@@ -224,12 +223,20 @@ class TrainStep:
 
     def __call__(self, batch, temporal_weight: float):
         """Returns ``(terms, mean intrinsics, finite)``; the update is applied iff finite."""
-        grads, terms, intr, finite = self._compute(batch, tf.constant(temporal_weight, tf.float32))
+        weight = tf.constant(temporal_weight, tf.float32)
+        if self.single_device:
+            return self._step(batch, weight)
+        grads, terms, intr, finite = self._compute(batch, weight)
         first = lambda v: self.strategy.experimental_local_results(v)[0]
         finite = first(finite)
         if bool(finite.numpy()):
             self._apply(grads)
         return {k: first(v) for k, v in terms.items()}, first(intr), finite
+
+    def concrete_function(self, batch, temporal_weight: float = 1.0):
+        """The traced graph of one step (for FLOP counting)."""
+        fn = self._step if self.single_device else self._compute
+        return fn.get_concrete_function(batch, tf.constant(temporal_weight, tf.float32))
 
 
 def make_eval_step(model, cfg: Config):
@@ -330,7 +337,7 @@ class Trainer:
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.make_train_data, self.make_val_data = make_train_data, make_val_data
-        set_precision(cfg.train.precision)
+        self.precision = set_precision(cfg.train.precision)   # "auto" resolved
         self.strategy = strategy or make_strategy(cfg.train.strategy)
         n = self.strategy.num_replicas_in_sync
         if cfg.train.batch_size % n:

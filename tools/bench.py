@@ -185,8 +185,7 @@ def bench_train_step(cfg, steps: int, warmup: int = 2, count_flops: bool = True,
                   "parameters": int(sum(int(tf.size(v)) for v in model.trainable_variables))}
         result["samples_per_s"] = cfg.train.batch_size / result["step_s"]
         if count_flops:
-            fn = step._compute.get_concrete_function(batch, tf.constant(1.0))
-            result["step_gflops"] = count_graph_flops(fn) / 1e9
+            result["step_gflops"] = count_graph_flops(step.concrete_function(batch)) / 1e9
         return result
 
 
@@ -332,6 +331,9 @@ def summarise(report: dict) -> dict:
             f32, bf16 = find(arch, "float32", size), find(arch, "mixed_bfloat16", size)
             if f32 and bf16:
                 out["bf16_over_fp32_speed"][f"{arch}/{size}"] = f32["step_s"] / bf16["step_s"]
+    # Without native bfloat16 the ratio measures TensorFlow's emulation, not the hardware:
+    # recorded, but no target applies to it.
+    out["bf16_ratio_applicable"] = bool(report.get("machine", {}).get("native_bf16", True))
         pipe = report.get("pipeline", {}).get(size)
         if pipe:
             demand = max(r["samples_per_s"] for r in train if r["size"] == size)
@@ -343,9 +345,14 @@ def summarise(report: dict) -> dict:
 
 def machine_info() -> dict:
     import tensorflow as tf
+    from st_monodepth.runtime import REPORTED_CPU_FLAGS, cpu_flags, native_bf16
+    flags = cpu_flags()
+    bf16, reason = native_bf16(flags)
     info = {"cpu_count": os.cpu_count(), "python": platform.python_version(),
             "tensorflow": tf.__version__, "platform": platform.platform(),
-            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "cpu_flags": [f for f in REPORTED_CPU_FLAGS if f in flags],
+            "native_bf16": bf16, "native_bf16_reason": reason}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
@@ -424,8 +431,11 @@ def run(quick: bool = False, tiny: bool = False, trace_dir: str | None = None,
 
 def format_table(report: dict) -> str:
     s = report["summary"]
-    lines = [f"machine: {report['machine'].get('cpu', '?')}, {report['machine']['cpu_count']} "
-             f"cores, TF {report['machine']['tensorflow']}, {report['machine']['date']}",
+    m = report["machine"]
+    lines = [f"machine: {m.get('cpu', '?')}, {m['cpu_count']} cores, TF {m['tensorflow']}, "
+             f"{m['date']}",
+             f"CPU flags: {' '.join(m.get('cpu_flags', [])) or '-'}; native bf16: "
+             f"{'yes' if m.get('native_bf16') else 'no'} ({m.get('native_bf16_reason', '?')})",
              f"ceiling: fp32 {s['ceiling_gflops_fp32']:.0f} GFLOP/s, "
              f"bf16 {s['ceiling_gflops_bf16']:.0f} GFLOP/s", "",
              f"{'size':>6} {'arch':>9} {'precision':>15} {'s/step':>8} {'samples/s':>9} "
@@ -437,8 +447,10 @@ def format_table(report: dict) -> str:
     lines.append("")
     for k, v in s["combined_over_separate_speed"].items():
         lines.append(f"combined / separate speed ({k}): {v:.2f}x")
+    applicable = s.get("bf16_ratio_applicable", True)
     for k, v in s["bf16_over_fp32_speed"].items():
-        lines.append(f"bf16 / fp32 speed ({k}): {v:.2f}x")
+        lines.append(f"bf16 / fp32 speed ({k}): {v:.2f}x"
+                     + ("" if applicable else " (not applicable: no native bf16 on this machine)"))
     for k, v in s["pipeline_over_train_demand"].items():
         lines.append(f"pipeline / train demand ({k}): PNG {v['png']:.1f}x, cached "
                      f"{v['cached']:.1f}x (demand {v['train_demand_samples_per_s']:.1f} samples/s)")

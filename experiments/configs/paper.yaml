@@ -28,4 +28,4 @@ train:
   lr_decay_steps: 50000
   warmup_steps: 1000
   clip_global_norm: 10.0
-  precision: float32
+  precision: auto

@@ -1,0 +1,81 @@
+"""Where training runs: number precision and the ``tf.distribute`` strategy.
+
+``train.precision: auto`` (the default) picks ``mixed_bfloat16`` only where the device computes
+bfloat16 natively: a CPU with AMX-BF16 or AVX512-BF16, or a GPU of compute capability >= 8.0.
+Elsewhere TensorFlow emulates bfloat16, which measured 3x *slower* than float32 on an AVX-512
+CPU without those units, so ``auto`` means float32 there.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import keras
+import tensorflow as tf
+
+PRECISIONS = ("auto", "float32", "mixed_bfloat16")
+STRATEGIES = ("default", "mirrored", "multiworker")
+# /proc/cpuinfo flags of the x86 units that run bfloat16 arithmetic natively.
+BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
+# The vector extensions worth reporting next to a speed figure.
+REPORTED_CPU_FLAGS = ("avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile",
+                      "amx_bf16", "amx_int8")
+
+
+def cpu_flags(cpuinfo: str | os.PathLike = "/proc/cpuinfo") -> set[str]:
+    """The CPU feature flags the kernel reports (empty where there is no /proc/cpuinfo)."""
+    try:
+        text = Path(cpuinfo).read_text()
+    except OSError:
+        return set()
+    for line in text.splitlines():
+        if line.startswith(("flags", "Features")):
+            return set(line.split(":", 1)[1].split())
+    return set()
+
+
+def native_bf16(flags: set[str] | None = None) -> tuple[bool, str]:
+    """``(supported, reason)``: does this machine compute bfloat16 natively?"""
+    for gpu in tf.config.list_physical_devices("GPU"):
+        cc = tf.config.experimental.get_device_details(gpu).get("compute_capability")
+        if cc and tuple(cc) >= (8, 0):
+            return True, f"GPU {gpu.name} with compute capability {cc[0]}.{cc[1]}"
+    flags = cpu_flags() if flags is None else flags
+    found = [f for f in BF16_CPU_FLAGS if f in flags]
+    if found:
+        return True, f"CPU flags {', '.join(found)}"
+    return False, f"no GPU >= 8.0 and none of the CPU flags {', '.join(BF16_CPU_FLAGS)}"
+
+
+def resolve_precision(policy: str, flags: set[str] | None = None) -> str:
+    """``auto`` -> ``mixed_bfloat16`` where bfloat16 is native, else ``float32``; the other
+    values are returned as they are (after validation)."""
+    if policy not in PRECISIONS:
+        raise ValueError(f"train.precision must be one of {PRECISIONS}, got {policy!r}")
+    if policy != "auto":
+        return policy
+    return "mixed_bfloat16" if native_bf16(flags)[0] else "float32"
+
+
+def set_precision(policy: str) -> str:
+    """Set the global Keras dtype policy before the model is built; returns the policy used."""
+    resolved = resolve_precision(policy)
+    keras.mixed_precision.set_global_policy(resolved)
+    return resolved
+
+
+def make_strategy(name: str) -> tf.distribute.Strategy:
+    """``default`` (one device), ``mirrored`` (all local GPUs, or all logical CPUs when there
+    are no GPUs) or ``multiworker`` (hosts described by the ``TF_CONFIG`` environment)."""
+    if name == "default":
+        return tf.distribute.get_strategy()
+    if name == "mirrored":
+        gpus = tf.config.list_logical_devices("GPU")
+        devices = [d.name for d in gpus] or [d.name for d in tf.config.list_logical_devices("CPU")]
+        return tf.distribute.MirroredStrategy(devices)
+    if name == "multiworker":
+        if "TF_CONFIG" not in os.environ:
+            raise ValueError("train.strategy=multiworker needs the TF_CONFIG environment variable "
+                             "describing the cluster (see the TensorFlow distributed guide)")
+        return tf.distribute.MultiWorkerMirroredStrategy()
+    raise ValueError(f"train.strategy must be one of {STRATEGIES}, got {name!r}")

@@ -1,0 +1,52 @@
+"""Precision selection (train.precision: auto) and strategies."""
+import pytest
+import tensorflow as tf
+
+from st_monodepth import runtime
+
+
+def test_cpu_flags_are_read_from_cpuinfo(tmp_path):
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nmodel name\t: Some CPU\nflags\t\t: fpu avx2 fma avx512f\n")
+    assert runtime.cpu_flags(info) == {"fpu", "avx2", "fma", "avx512f"}
+    assert runtime.cpu_flags(tmp_path / "missing") == set()
+
+
+@pytest.mark.parametrize("flags, expected", [
+    ({"avx2", "fma"}, "float32"),
+    ({"avx512f", "avx512_vnni"}, "float32"),              # AVX-512 alone emulates bf16
+    ({"avx512f", "avx512_bf16"}, "mixed_bfloat16"),
+    ({"avx512f", "amx_tile", "amx_bf16"}, "mixed_bfloat16"),
+])
+def test_auto_picks_bf16_only_with_native_support(flags, expected):
+    if tf.config.list_physical_devices("GPU"):
+        pytest.skip("a GPU decides before the CPU flags")
+    assert runtime.resolve_precision("auto", flags) == expected
+    supported, reason = runtime.native_bf16(flags)
+    assert supported == (expected == "mixed_bfloat16") and reason
+
+
+def test_explicit_precisions_pass_through_and_unknown_ones_are_refused():
+    assert runtime.resolve_precision("float32", {"amx_bf16"}) == "float32"
+    assert runtime.resolve_precision("mixed_bfloat16", set()) == "mixed_bfloat16"
+    with pytest.raises(ValueError, match="train.precision must be one of"):
+        runtime.resolve_precision("fp16")
+
+
+def test_set_precision_returns_the_policy_it_set():
+    import keras
+    try:
+        assert runtime.set_precision("float32") == "float32"
+        assert keras.mixed_precision.global_policy().name == "float32"
+        used = runtime.set_precision("auto")
+        assert keras.mixed_precision.global_policy().name == used
+    finally:
+        keras.mixed_precision.set_global_policy("float32")
+
+
+def test_unknown_strategy_and_multiworker_without_tf_config(monkeypatch):
+    with pytest.raises(ValueError, match="must be one of"):
+        runtime.make_strategy("tpu")
+    monkeypatch.delenv("TF_CONFIG", raising=False)
+    with pytest.raises(ValueError, match="TF_CONFIG"):
+        runtime.make_strategy("multiworker")
