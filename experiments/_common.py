@@ -579,6 +579,32 @@ def describe_config(cfg) -> str:
             f"{t.learning_rate:g} ({t.lr_schedule}), {t.steps} steps, {t.precision}")
 
 
+def intrinsics_on_test_drives(dataset_root: Path, predictor, meta: dict, test_entries) -> dict:
+    """Table III figures of a synthetic dataset's test drives: per drive, the learned
+    intrinsics (mean over its (t, t-1) pairs) against the truth with eq. 9's bound from the
+    drive's ground-truth rotations; and ``mean``: per parameter, the drive average of
+    ``learned``, ``gt``, ``rel_error`` and ``bound_px``, ``observable`` if it is on every drive.
+    """
+    import numpy as np
+    from st_monodepth import evaluation, protocols
+    from st_monodepth.data import kitti
+    dataset_root = Path(dataset_root)
+    per_drive = {}
+    for drive in sorted({e.drive for e in test_entries}):
+        entries = [e for e in test_entries if e.drive == drive]
+        rel = evaluation.relative_poses_from_absolute(
+            kitti.read_poses(dataset_root / "gt" / drive / "poses.txt"))
+        per_drive[drive] = protocols.evaluate_intrinsics(predictor, meta, dataset_root / "raw",
+                                                         entries, gt_rotations=rel[:, :3, :3])
+    mean = {}
+    for k in ("fx", "fy", "x0", "y0"):
+        vals = [r[k] for r in per_drive.values()]
+        mean[k] = {q: float(np.mean([v[q] for v in vals]))
+                   for q in ("learned", "gt", "rel_error", "bound_px")}
+        mean[k]["observable"] = bool(all(v["observable"] for v in vals))
+    return {"per_drive": per_drive, "mean": mean}
+
+
 # ============================================================================================
 # Reports and output files
 # ============================================================================================

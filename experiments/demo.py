@@ -117,12 +117,8 @@ def main(argv=None):
     odom = protocols.evaluate_odometry(predictor, root / "odometry",
                                        sorted(p.name for p in (root / "odometry" / "sequences").iterdir()),
                                        out_dir=out / "trajectories")
-    intr_reports = {}
-    for drive in sorted({e.drive for e in test}):
-        entries = [e for e in test if e.drive == drive]
-        rel = evaluation.relative_poses_from_absolute(kitti.read_poses(root / "gt" / drive / "poses.txt"))
-        intr_reports[drive] = protocols.evaluate_intrinsics(predictor, meta, raw, entries,
-                                                            gt_rotations=rel[:, :3, :3])
+    intrinsics = _common.intrinsics_on_test_drives(root, predictor, meta, test)
+    intr_reports = intrinsics["per_drive"]
     timings["evaluate_s"] = time.perf_counter() - t0
 
     # 5. Inference on a held-out drive ----------------------------------------------------
@@ -143,24 +139,38 @@ def main(argv=None):
                       evaluation.align_trajectory(odom[seq]["_gt"], odom[seq]["_pred"]),
                       f"odometry sequence {seq}: t_ate {odom[seq]['t_ate']:.2f} m")
     timings["total_s"] = time.perf_counter() - t_start
-    summary = _summary(cfg, run, depth, depth_med, baseline, odom, intr_reports, infer, timings)
+    summary = _summary(cfg, run, depth, depth_med, baseline, odom, intrinsics["mean"], infer,
+                       timings)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     report = _report(summary, depth, odom, intr_reports)
     (out / "REPORT.md").write_text(report)
     print(report)
 
 
-def _summary(cfg, run, depth, depth_med, baseline, odom, intr_reports, infer, timings):
-    import numpy as np
+def first_step_staying_within(records, name: str, tolerance: float = 0.03):
+    """``(step, time_s)`` of the first logged step from which the running mean of intrinsic
+    ``name`` (``{name}_ema``, what export stores) stays within ``tolerance`` (relative) of the
+    ground truth in every later record; ``(None, None)`` if it never settles."""
+    found = (None, None)
+    for r in reversed([r for r in records if f"{name}_ema" in r and f"{name}_gt" in r]):
+        if abs(r[f"{name}_ema"] - r[f"{name}_gt"]) > tolerance * abs(r[f"{name}_gt"]):
+            break
+        found = (r["step"], r.get("time_s"))
+    return found
+
+
+def _convergence(run_dir: Path) -> dict:
+    from st_monodepth.training import read_jsonl
+    records = read_jsonl(run_dir / "metrics.jsonl")
+    out = {}
+    for name in ("fx", "x0"):
+        step, t = first_step_staying_within(records, name)
+        out[name] = {"step": step, "time_s": t}
+    return out
+
+
+def _summary(cfg, run, depth, depth_med, baseline, odom, intr_mean, infer, timings):
     pick = lambda d: {k: d[k] for k in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "n_images")}
-    intr_mean = {}
-    for k in ("fx", "fy", "x0", "y0"):
-        vals = [r[k] for r in intr_reports.values()]
-        intr_mean[k] = {"learned": float(np.mean([v["learned"] for v in vals])),
-                        "gt": float(np.mean([v["gt"] for v in vals])),
-                        "rel_error": float(np.mean([v["rel_error"] for v in vals])),
-                        "bound_px": float(np.mean([v["bound_px"] for v in vals])),
-                        "observable": bool(all(v["observable"] for v in vals))}
     return {"steps": run.steps,
             "resolution": f"{cfg.data.width}x{cfg.data.height}",
             "depth": pick(depth), "depth_median_scaled": pick(depth_med),
@@ -169,6 +179,7 @@ def _summary(cfg, run, depth, depth_med, baseline, odom, intr_reports, infer, ti
             "odometry": {s: {k: m[k] for k in ("t_ate", "r_ate", "ate5_mean", "ate5_std", "n_frames")}
                          for s, m in odom.items()},
             "intrinsics": intr_mean, "inference_frames": infer["frames"],
+            "within_3_percent_from": _convergence(Path(run.run_dir)),
             "timings_s": timings}
 
 
@@ -177,6 +188,11 @@ def _report(s, depth, odom, intr_reports):
              f"Synthetic KITTI-format data, combined model, `cpu` preset at {s['resolution']}, "
              f"{s['steps']} steps. Wall time {s['timings_s']['total_s'] / 60:.1f} min "
              f"(training {s['timings_s']['train_s'] / 60:.1f} min).", "",
+             "Running mean of the learned intrinsics within 3 % of the truth (and staying there) "
+             "from: " + "; ".join(
+                 f"{k} step {v['step']} ({v['time_s'] / 60:.1f} min of training)"
+                 if v["step"] is not None else f"{k} never"
+                 for k, v in s["within_3_percent_from"].items()) + ".", "",
              "## Depth (held-out test drives, Velodyne GT, Garg crop, 1e-3..80 m)", "",
              f"Protocol: {depth['protocol']}", "",
              "| | Abs Rel | Sq Rel | RMSE | RMSE log | δ<1.25 | δ<1.25² | δ<1.25³ |",

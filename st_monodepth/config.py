@@ -108,6 +108,10 @@ class TrainConfig:
     # intrinsics only get a useful gradient once the pose head predicts rotation, and drift
     # along the loss's flat directions before that.
     lr_start_steps: dict[str, int] = field(default_factory=dict)
+    # Adam's beta_1 per group (missing groups use beta_1). The intrinsics get a gradient whose
+    # sign is mostly noise (the focal length's signal is weak, eq. 9); a longer momentum
+    # average lets its small mean show through.
+    group_beta_1: dict[str, float] = field(default_factory=dict)
     # "auto" (bfloat16 where the device has it natively, see runtime.py), "float32" or
     # "mixed_bfloat16".
     precision: str = "auto"

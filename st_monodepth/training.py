@@ -83,32 +83,35 @@ class LearningRate(keras.optimizers.schedules.LearningRateSchedule):
 
 
 def make_optimizers(model, t: TrainConfig) -> list[tuple[keras.optimizers.Optimizer, list]]:
-    """One Adam per distinct (learning-rate multiplier, start step) of the parameter groups.
+    """One Adam per distinct (learning-rate multiplier, start step, beta_1) of the parameter
+    groups.
 
     Adam is invariant to gradient scale, so a per-group learning rate cannot be had by scaling
     gradients; groups that share a setting share an optimiser instead.
     """
-    for name, mapping in (("lr_multipliers", t.lr_multipliers), ("lr_start_steps", t.lr_start_steps)):
+    for name, mapping in (("lr_multipliers", t.lr_multipliers), ("lr_start_steps", t.lr_start_steps),
+                          ("group_beta_1", t.group_beta_1)):
         unknown = set(mapping) - set(PARAMETER_GROUPS)
         if unknown:
             raise ValueError(f"train.{name} has unknown group(s) {sorted(unknown)}; "
                              f"groups are {list(PARAMETER_GROUPS)}")
-    by_setting: dict[tuple[float, int], list] = {}
+    by_setting: dict[tuple[float, int, float], list] = {}
     groups = model.parameter_groups()
     covered = set()
     for name, variables in groups.items():
-        key = (float(t.lr_multipliers.get(name, 1.0)), int(t.lr_start_steps.get(name, 0)))
+        key = (float(t.lr_multipliers.get(name, 1.0)), int(t.lr_start_steps.get(name, 0)),
+               float(t.group_beta_1.get(name, t.beta_1)))
         by_setting.setdefault(key, []).extend(variables)
         covered.update(id(v) for v in variables)
     rest = [v for v in model.trainable_variables if id(v) not in covered]
     if rest:
-        by_setting.setdefault((1.0, 0), []).extend(rest)
+        by_setting.setdefault((1.0, 0, float(t.beta_1)), []).extend(rest)
     result = []
-    for (m, start), variables in sorted(by_setting.items()):
+    for (m, start, beta_1), variables in sorted(by_setting.items()):
         if m == 0.0:
             continue  # a frozen group
         opt = keras.optimizers.Adam(learning_rate=LearningRate.from_train_config(t, m, start),
-                                    beta_1=t.beta_1, beta_2=t.beta_2)
+                                    beta_1=beta_1, beta_2=t.beta_2)
         opt.build(variables)
         result.append((opt, variables))
     return result
@@ -387,7 +390,7 @@ class Trainer:
     def _update_ema(self, intr: np.ndarray, step: int) -> None:
         # A plain mean over the first 100 logged values, an EMA afterwards, so the estimate
         # is neither dominated by the random initialisation nor slow to follow convergence.
-        k = min(step + 1, 100)
+        k = min(max(step, 1), 100)   # step counts from 1: the first value has weight 1
         self.intrinsics_ema.assign(self.intrinsics_ema + (intr - self.intrinsics_ema) / k)
 
     def fit(self, resume: bool = False, steps: int | None = None, progress: bool = True,
@@ -472,6 +475,14 @@ class Trainer:
                                "temporal_weight": tw}
         rec.update({k: float(v.numpy()) for k, v in terms.items()})
         rec.update({n: float(v) for n, v in zip(INTRINSICS_NAMES, intr)})
+        # The running mean is what export stores as the learned camera: log it too, so that
+        # convergence can be read from the log as it will be deployed.
+        rec.update({f"{n}_ema": float(v)
+                    for n, v in zip(INTRINSICS_NAMES, self.intrinsics_ema.numpy())})
+        t = self.cfg.train
+        for group in self.model.parameter_groups():
+            rec[f"lr_{group}"] = float(LearningRate.from_train_config(
+                t, t.lr_multipliers.get(group, 1.0), t.lr_start_steps.get(group, 0))(step - 1))
         gt = self._first_local(batch["intrinsics_gt"]).numpy().mean(axis=0)
         rec.update({f"{n}_gt": float(v) for n, v in zip(INTRINSICS_NAMES, gt)})
         return rec

@@ -325,3 +325,30 @@ def test_figures_smoke(tiny_data, workspace, capsys):
     assert img is not None and img.shape[1] > img.shape[0] > 100
     assert figures.dilate_sparse(np.array([[0, 10.0, 0], [0, 0, 0], [0, 0, 2.0]]),
                                  3)[1, 1] == pytest.approx(2.0)    # the nearest point wins
+
+
+def test_demo_reports_the_first_step_from_which_the_running_mean_stays_within_tolerance():
+    import demo
+    gt = 100.0
+    ema = [130.0, 110.0, 102.0, 104.0, 101.0, 99.0, 100.5]     # leaves the band once at 104
+    records = [{"step": 25 * (i + 1), "time_s": 10.0 * (i + 1), "fx_ema": v, "fx_gt": gt}
+               for i, v in enumerate(ema)]
+    assert demo.first_step_staying_within(records, "fx", 0.03) == (125, 50.0)
+    assert demo.first_step_staying_within(records, "fx", 0.05) == (75, 30.0)
+    assert demo.first_step_staying_within(records[:4], "fx", 0.03) == (None, None)
+    assert demo.first_step_staying_within(records, "x0", 0.03) == (None, None)   # not logged
+
+
+def test_intrinsics_recovery_cameras_start_30_percent_off_and_the_table_reads_them():
+    import intrinsics_recovery as R
+    kitti_fx = 0.58                                     # KITTI's fx / W, as the generator scales it
+    for name, (fx_frac, _, _, (lo, hi)) in R.CAMERAS.items():
+        truth = kitti_fx if fx_frac is None else fx_frac
+        assert min(abs(lo - truth), abs(hi - truth)) / truth >= 0.30, name
+    row = {"camera": "wide", "steps": 10, "train_s": 120.0,
+           **{n: {"initial": 100.0, "learned": 98.0, "gt": 97.0, "rel_error": 1 / 97,
+                  "bound_px": 20.0, "observable": False} for n in R.NAMES}}
+    text = R.markdown([row], 300.0)
+    assert "| wide | fx | 100.0 → 98.0 → 97.0 | +3 % | 1.0 % | 20 | no | 10 steps, 2.0 min |" in text
+    with pytest.raises(ValueError, match="unknown camera"):
+        R.main(["--cameras", "fisheye"])

@@ -201,6 +201,43 @@ def test_unknown_lr_group_is_rejected():
         training.make_optimizers(model, cfg.train)
 
 
+def test_group_beta_1_gets_its_own_optimiser_and_unknown_groups_are_rejected():
+    cfg = tiny_config("train.group_beta_1={intrinsics: 0.99}", "train.lr_multipliers={}",
+                      "train.lr_start_steps={}")
+    model = build_model(cfg.model, cfg.data.height, cfg.data.width)
+    opts = training.make_optimizers(model, cfg.train)
+    intr = {id(v) for v in model.parameter_groups()["intrinsics"]}
+    by_beta = {float(opt.beta_1): {id(v) for v in vs} for opt, vs in opts}
+    assert set(by_beta) == {cfg.train.beta_1, 0.99} and by_beta[0.99] == intr
+    bad = tiny_config("train.group_beta_1={intrinsic: 0.99}")
+    with pytest.raises(ValueError, match="group_beta_1.*intrinsic"):
+        training.make_optimizers(model, bad.train)
+
+
+def test_xla_compiled_step_matches_the_graph_step(synthetic_root):
+    """The whole step (network, loss, gradients, gated update) compiles with XLA: the
+    network has no argmax ops left."""
+    cfg = tiny_config()
+    ds = kitti.RawDataset(synthetic_root / "raw", synthetic_root / "splits" / "train_files.txt",
+                          cfg.data.src_offsets)
+    batch = next(iter(pipeline.make_dataset(ds, cfg.data, 2, training=False, repeat=False)))
+    results = []
+    for jit in (False, True):
+        model = build_model(cfg.model, cfg.data.height, cfg.data.width, seed=5)
+        step = training.TrainStep(model, training.make_optimizers(model, cfg.train), cfg,
+                                  tf.distribute.get_strategy(), jit_compile=jit)
+        terms, _, finite = step(batch, 1.0)
+        assert bool(finite)
+        results.append((float(terms["loss"]), [v.numpy() for v in model.trainable_variables]))
+    (l0, w0), (l1, w1) = results
+    assert abs(l0 - l1) <= 1e-4 * max(1.0, abs(l0))
+    # Adam's first step is lr * sign(g): where XLA's round-off flips the sign of a near-zero
+    # gradient, that weight differs by up to 2 lr. Nearly all weights must agree closely.
+    diff = np.concatenate([np.abs(a - b).ravel() for a, b in zip(w0, w1)])
+    assert np.mean(diff < 1e-4) > 0.99, np.mean(diff < 1e-4)
+    assert diff.max() <= 2.0 * cfg.train.learning_rate * 1.01
+
+
 @pytest.mark.slow
 def test_overfits_one_sample_and_disparity_moves_to_truth(synthetic_root, tmp_path):
     """A few hundred steps on one stereo+temporal sample: the loss falls substantially and the
@@ -234,3 +271,15 @@ def test_overfits_one_sample_and_disparity_moves_to_truth(synthetic_root, tmp_pa
     # typical disparity), so the initial error is already ~0.46 of the GT mean; measured
     # here: 0.46 -> 0.34 after 300 steps.
     assert err1 < 0.8 * err0 and err1 < 0.4, (err0, err1)
+
+
+def test_intrinsics_running_mean_is_unbiased_from_the_first_step():
+    class Holder:
+        intrinsics_ema = tf.Variable(tf.zeros([4]))
+    holder = Holder()
+    value = np.array([150.0, 120.0, 125.0, 30.0], np.float32)
+    for step in range(1, 5):
+        training.Trainer._update_ema(holder, value, step)
+        np.testing.assert_allclose(holder.intrinsics_ema.numpy(), value, rtol=1e-6)
+    training.Trainer._update_ema(holder, value + 100.0, 200)       # an EMA of weight 1/100 now
+    np.testing.assert_allclose(holder.intrinsics_ema.numpy(), value + 1.0, rtol=1e-6)

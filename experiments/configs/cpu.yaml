@@ -4,7 +4,9 @@ data:
   cache: data/cache
   height: 64
   width: 256
-  src_offsets: [-1, 1]
+  # One source per target, as the paper trains on pairs (t, t'): 1.3x cheaper per step than
+  # (t-1, t+1), and the heads always see motion forward in time.
+  src_offsets: [-1]
 model:
   arch: combined
   encoder_widths: [32, 64, 128, 256, 512, 512, 512]
@@ -13,9 +15,10 @@ model:
   num_blocks: 6
   fc_units: [256, 256]
   # The pose must reach ~1 m and a few 1e-2 rad per frame; these output scales let the FC
-  # groups get there in a few hundred Adam steps.
+  # groups get there in a few hundred Adam steps. With 0.05 rad per unit the rotation head
+  # woke up near step 900; with 0.2 near step 450 (the intrinsics wait for it).
   translation_scale: 1.0
-  rotation_scale: 0.05
+  rotation_scale: 0.2
   # Random initial intrinsics, drawn away from KITTI-like values so that convergence is
   # visible (KITTI scaled: fx/W 0.58, fy/H 1.92, x0/W 0.49, y0/H 0.46).
   init_fx_range: [0.72, 0.80]
@@ -26,13 +29,19 @@ loss:
   num_scales: 4
 train:
   batch_size: 4
-  steps: 2500
+  steps: 1800
   learning_rate: 0.001
-  lr_schedule: constant
-  # Intrinsics frozen while depth and pose settle (they drift along the loss's flat
-  # directions before the pose head predicts rotation), then learned 5x faster.
-  lr_start_steps: {intrinsics: 500}
-  lr_multipliers: {intrinsics: 5.0}
+  # Constant, then x0.3 for the last third: the intrinsics cross their true value fast and
+  # the smaller step keeps them from overshooting.
+  lr_schedule: step
+  lr_decay_steps: 1200
+  lr_decay_rate: 0.3
+  # Intrinsics frozen while depth and pose settle (before the pose head predicts rotation
+  # they drift along the loss's flat directions), then learned 30x faster with a long
+  # momentum: their gradient is mostly noise around a small mean (eq. 9's weak signal).
+  lr_start_steps: {intrinsics: 600}
+  lr_multipliers: {intrinsics: 30.0}
+  group_beta_1: {intrinsics: 0.99}
   log_every: 25
   val_every: 250
   checkpoint_every: 500
