@@ -237,7 +237,6 @@ def bench_inference(cfg, out_dir: Path, repeats: int) -> dict:
     h, w = cfg.data.height, cfg.data.width
     with _model_precision(cfg):
         model = build_model(cfg.model, h, w, seed=0)
-        model.build_variables()
         export_saved_model(model, out_dir, 0.54, [0.58 * w, 1.92 * h, 0.5 * w, 0.5 * h], h, w)
     loaded = tf.saved_model.load(str(out_dir))
     rng = np.random.default_rng(0)

@@ -1,0 +1,1 @@
+"""The network's parts, one module each: shared helpers, the depth network, the motion side."""
