@@ -59,3 +59,38 @@ def test_text_summary_and_size_error(tool, capsys):
     assert "params_total" in text and "GFLOP per image" in text and "FC input" in text
     with pytest.raises(ValueError, match=r"width 72 is not divisible by 2\*\*num_blocks"):
         tool.main(["--height", "32", "--width", "72", *SMALL])
+
+
+def test_layer_tables(tool, capsys, monkeypatch):
+    """--layers prints the Keras table of depth_net and motion_net, wired at the requested
+    size: every layer with its concrete output shape and parameters, and the totals."""
+    monkeypatch.delenv("COLUMNS", raising=False)      # the tool must widen the table itself
+    tool.main(["--arch", "combined", "--height", "32", "--width", "64", *SMALL,
+               "--set", "model.motion_code_channels=8", "--layers"])
+    text = capsys.readouterr().out
+    cfg = Config.load("paper").override([a for a in SMALL if a != "--set"]
+                                          + ["model.motion_code_channels=8"])
+    cfg.model.arch = "combined"
+    counts = count_parameters(build_model(cfg.model, 32, 64))
+    depth, motion = text.split('Model: "depth_net"')[1].split('Model: "motion_net"')
+    assert f"Total params: {counts['encoder'] + counts['decoder']:,}" in depth
+    assert f"Total params: {counts['encoder'] + counts['heads']:,}" in motion
+    # block4_conv_s1: 3x3, 64 -> 64 channels at 1/16 of 32x64; motion_code 1x1 64 -> 8.
+    row = next(line for line in depth.splitlines() if "block4_conv_s1 (Conv2D)" in line)
+    assert "(None, 2, 4, 64)" in row and f"{3 * 3 * 64 * 64 + 64:,}" in row
+    for name in ("block3_maxmask (MaxPoolMask)", "block2_unpool (MaskedUnpool)", "disp0 ("):
+        assert name in depth
+    assert "motion_code (Conv2D)" in motion and "intrinsics (PixelIntrinsics)" in motion
+    assert "(None, 2, 4, 8)" in motion
+
+
+def test_layer_rows_json(tool, capsys):
+    tool.main(["--arch", "separate", "--height", "32", "--width", "64", *SMALL, "--layers",
+               "--json"])
+    out = json.loads(capsys.readouterr().out)
+    rows = out["layers"]
+    assert set(rows) == {"depth_net", "motion_net"}
+    assert sum(r["params"] for r in rows["depth_net"]) == out["encoder"] + out["decoder"]
+    assert sum(r["params"] for r in rows["motion_net"]) == out["pose_cnn"] + out["heads"]
+    first = next(r for r in rows["motion_net"] if r["name"] == "conv1")
+    assert first["type"] == "Conv2D" and first["output_shape"] == [None, 16, 32, 16]

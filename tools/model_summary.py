@@ -2,25 +2,34 @@
 """Parameter counts and forward FLOPs of the combined / separate network.
 
     python tools/model_summary.py --arch combined|separate --height H --width W \\
-        [--config NAME_OR_PATH] [--set model.key=value ...] [--profile] [--json]
+        [--config NAME_OR_PATH] [--set model.key=value ...] [--profile] [--json] [--layers]
+        [--plot DIR]
 
 Parameters are counted on the built Keras model; FLOPs analytically from the layer shapes
 (--profile cross-checks them with tf.profiler on the traced depth graph). H and W default to
 the config's data.height / data.width. ``heads`` includes the combined arch's ``motion_code``
 1x1 conv (also listed alone); ``fc_input_width`` is what the first layer of each FC group
 reads (with ``model.motion_features=flatten`` it depends on H and W).
+
+--layers adds Keras' per-layer table (name, output shape, parameters, inputs) of the
+functional ``depth_net`` and ``motion_net``, wired at H x W so the shapes are concrete (the
+model's own ``depth_net`` takes any size divisible by 2**num_blocks); with --json, the same
+rows as lists. --plot DIR writes DIR/depth_net.png and DIR/motion_net.png with
+keras.utils.plot_model (needs pydot and Graphviz's ``dot``).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
+from pathlib import Path
 
 from _cli import add_config_args, load_config, run_main
 
 
 def summarise(cfg, arch: str | None, height: int | None, width: int | None,
-              profile: bool = False) -> dict:
-    """The summary dict (what --json prints)."""
+              profile: bool = False) -> tuple[dict, object]:
+    """The summary dict (what --json prints) and the model it was counted on."""
     from st_monodepth.model import (build_model, count_parameters, flops_breakdown,
                                     motion_feature_width, profiled_flops)
     if arch:
@@ -49,7 +58,60 @@ def summarise(cfg, arch: str | None, height: int | None, width: int | None,
         counted = profiled_flops(model, height, width)
         out["profiler_gflops_per_image"] = round(sum(counted.values()) / 1e9, 4)
         out["profiler_gflops_by_op"] = {k: round(v / 1e9, 6) for k, v in sorted(counted.items())}
-    return out
+    return out, model
+
+
+def static_nets(model, height: int, width: int) -> list:
+    """``depth_net`` and ``motion_net`` wired on the model's layers at ``height x width``."""
+    return [model.wire_depth_net(height, width), model.wire_motion_net(height, width)]
+
+
+def layer_table(net, line_length: int = 132) -> str:
+    """``net.summary()`` as text, every column kept."""
+    chunks = []
+    # Keras prints the table with rich, which cuts it at the console width (80 columns when
+    # the output is piped) however wide the table is asked to be.
+    previous = os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = str(line_length + 4)
+    try:
+        net.summary(line_length=line_length, print_fn=lambda text, **_: chunks.append(text))
+    finally:
+        if previous is None:
+            del os.environ["COLUMNS"]
+        else:
+            os.environ["COLUMNS"] = previous
+    return "\n".join(chunks)
+
+
+def layer_rows(net) -> list[dict]:
+    """One row per layer: name, type, output shape(s) in this net, parameters."""
+    # A layer shared by several graphs has one node per use; ``layer.output`` is its first
+    # (the any-size depth_net's), so take the node of this net, as Keras' summary does.
+    nodes = [node for depth in net._nodes_by_depth.values() for node in depth]
+
+    def shape(layer):
+        outs = next(node.outputs for node in nodes if node.operation is layer)
+        shapes = [list(o.shape) for o in outs]
+        return shapes[0] if len(shapes) == 1 else shapes
+    return [{"name": layer.name, "type": type(layer).__name__, "output_shape": shape(layer),
+             "params": layer.count_params()} for layer in net.layers]
+
+
+def plot(nets, out_dir: str | os.PathLike) -> list[Path]:
+    """keras.utils.plot_model of each net (layer names and types), one PNG each.
+
+    Shapes are left out: a layer shared by several graphs is drawn with the shapes of its
+    first use, which is the any-size depth_net (None spatial sizes) -- the tables have them."""
+    import keras
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for net in nets:
+        path = out_dir / f"{net.name}.png"
+        keras.utils.plot_model(net, to_file=str(path), show_shapes=False,
+                               show_layer_names=True, dpi=60)
+        paths.append(path)
+    return paths
 
 
 def main(argv=None):
@@ -62,10 +124,21 @@ def main(argv=None):
     p.add_argument("--profile", action="store_true",
                    help="also count FLOPs with tf.profiler (cross-check)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--layers", action="store_true",
+                   help="also print the per-layer tables of depth_net and motion_net")
+    p.add_argument("--plot", metavar="DIR", help="write depth_net.png and motion_net.png")
     add_config_args(p)
     args = p.parse_args(argv)
-    summary = summarise(load_config(args), args.arch, args.height, args.width, args.profile)
+    cfg = load_config(args)
+    summary, model = summarise(cfg, args.arch, args.height, args.width, args.profile)
+    nets = static_nets(model, summary["height"], summary["width"]) \
+        if args.layers or args.plot else []
+    if args.plot:
+        for path in plot(nets, args.plot):
+            print(f"wrote {path}")
     if args.json:
+        if args.layers:
+            summary["layers"] = {net.name: layer_rows(net) for net in nets}
         print(json.dumps(summary, indent=2))
         return
     print(f"{summary['arch']} network at {summary['height']}x{summary['width']}")
@@ -81,6 +154,10 @@ def main(argv=None):
     print(f"  motion         {summary['gflops_motion_per_pair']:>12.3f} GFLOP per (t, t') pair")
     if "profiler_gflops_per_image" in summary:
         print(f"  tf.profiler    {summary['profiler_gflops_per_image']:>12.3f} GFLOP per image")
+    if args.layers:
+        for net in nets:
+            print()
+            print(layer_table(net))
 
 
 if __name__ == "__main__":
