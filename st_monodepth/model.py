@@ -45,7 +45,7 @@ from .config import ModelConfig, scaled_widths
 from .geometry import rotation_matrix as _rotation_matrix
 from .networks.common import (ARCHS, MOTION_FEATURES, Seeds, he, softplus_inverse, validate,
                               validate_motion)
-from .networks.depth import DepthDecoder, DepthEncoder, wire_depth_net
+from .networks.depth import DepthDecoder, DepthEncoder, wire_depth_net as _wire_depth_net
 from .networks.motion import FCGroup, PixelIntrinsics, PoseCNN
 
 __all__ = ["STMonoDepth", "build_model", "count_parameters", "forward_gflops",
@@ -56,6 +56,12 @@ __all__ = ["STMonoDepth", "build_model", "count_parameters", "forward_gflops",
 # "pose_cnn" (separate) exist only when the model has them.
 PARAMETER_GROUPS = ("encoder", "decoder", "translation", "rotation", "intrinsics",
                     "motion_code", "pose_cnn")
+
+
+def _as_list(outputs) -> list:
+    """A functional model's list output as a list: Keras unwraps a one-element list, which
+    ``num_scales: 1`` gives."""
+    return list(outputs) if isinstance(outputs, (list, tuple)) else [outputs]
 
 
 def _dim(x: tf.Tensor, axis: int):
@@ -141,7 +147,7 @@ class STMonoDepth(keras.Model):
         """A functional depth network on this model's layers (shared weights). ``depth_net``
         is the one with any input size; a static size gives concrete shapes in summaries."""
         validate(self.cfg, height, width)
-        return wire_depth_net(self.encoder, self.decoder, height, width, name="depth_net")
+        return _wire_depth_net(self.encoder, self.decoder, height, width, name="depth_net")
 
     def wire_motion_net(self, height: int | None = None,
                         width: int | None = None) -> keras.Model:
@@ -199,7 +205,7 @@ class STMonoDepth(keras.Model):
     def depth(self, images, training=None):
         """``images [N, H, W, 3]`` -> list of ``num_scales`` disparities ``[N, H/2^s, W/2^s, 2]``."""
         self._check_images(images)
-        return list(self.depth_net(images, training=training))
+        return _as_list(self.depth_net(images, training=training))
 
     def motion(self, image_t, image_src, training=None):
         """``image_t``, ``image_src`` ``[N, H, W, 3]`` -> dict ``rotation`` ``[N, 3]``,
@@ -242,14 +248,14 @@ class STMonoDepth(keras.Model):
         if self.pose_cnn is None:
             self._check_motion_size(frames)
             per_frame = self.frame_net(frames, training=training)
-            disps, code = per_frame["disp"], per_frame["code"]          # code [B*F, D]
+            disps, code = _as_list(per_frame["disp"]), per_frame["code"]  # code [B*F, D]
             d = code.shape[-1]
             cur, prev = ordered(tf.reshape(code, [b, f, d]))              # [B, S, D]
             features = self.pair_features([tf.reshape(cur, [-1, d]),
                                            tf.reshape(prev, [-1, d])])     # [B*S, 2D]
             out = self.heads_net([features, frames], training=training)
         else:
-            disps = self.depth_net(frames, training=training)
+            disps = _as_list(self.depth_net(frames, training=training))
             cur, prev = ordered(left)                                     # [B, S, H, W, 3]
             flat = lambda x: tf.reshape(x, [-1, height, width, 3])
             out = self.motion_net([flat(cur), flat(prev)], training=training)

@@ -25,7 +25,9 @@ VARIANTS = {"combined_flatten": dict(arch="combined"),
             "combined_code_gap": dict(arch="combined", motion_code_channels=8,
                                       motion_features="gap"),
             "combined_code_flatten": dict(arch="combined", motion_code_channels=8),
-            "separate": dict(arch="separate")}
+            "separate": dict(arch="separate"),
+            # One scale: Keras returns a one-output model's output unwrapped from its list.
+            "separate_one_scale": dict(arch="separate", num_scales=1)}
 
 
 def _cfg(name: str) -> ModelConfig:
@@ -76,13 +78,16 @@ def test_outputs_equal_the_old_implementation(pair):
     for offsets in (None, (-1, 1)):
         a, b = old(x, training=False, src_offsets=offsets), new(x, training=False,
                                                                  src_offsets=offsets)
+        assert len(b["disp"]) == len(a["disp"]) == new.cfg.num_scales
         for s, (da, db) in enumerate(zip(a["disp"], b["disp"])):
             np.testing.assert_array_equal(db.numpy(), da.numpy(), err_msg=f"disp{s}")
         for key in ("rotation", "translation", "intrinsics"):
             np.testing.assert_array_equal(b[key].numpy(), a[key].numpy(), err_msg=key)
         # Perturbed, the network predicts motion: equality is not "both at the ~0 init".
         assert float(tf.reduce_max(tf.abs(b["rotation"]))) > 5 * at_init
-    for da, db in zip(old.depth(x[:, 1]), new.depth(x[:, 1])):
+    depth_a, depth_b = old.depth(x[:, 1]), new.depth(x[:, 1])
+    assert len(depth_b) == len(depth_a) == new.cfg.num_scales
+    for da, db in zip(depth_a, depth_b):
         np.testing.assert_array_equal(db.numpy(), da.numpy())
     # The old motion() ran the encoder once on (t, t') stacked on the batch, the functional
     # motion_net once per frame: the same maths in another batch layout.
@@ -91,17 +96,45 @@ def test_outputs_equal_the_old_implementation(pair):
         np.testing.assert_allclose(mb[key].numpy(), ma[key].numpy(), rtol=1e-5, atol=1e-7)
 
 
+@pytest.fixture
+def bfloat16_policy():
+    keras.mixed_precision.set_global_policy("mixed_bfloat16")
+    try:
+        yield
+    finally:
+        keras.mixed_precision.set_global_policy("float32")
+
+
+@pytest.mark.parametrize("name", ["combined_code_flatten", "separate"])
+def test_mixed_bfloat16_outputs_equal_the_old_implementation(bfloat16_policy, name):
+    """Under mixed_bfloat16 the casts moved into layers (Concatenate casts the float32
+    disparity it passes up; the output layers run in float32): still the same numbers."""
+    cfg = _cfg(name)
+    old, new = build_legacy_model(cfg, H, W, seed=4), build_model(cfg, H, W, seed=4)
+    _perturb_alike(old, new)
+    assert new.encoder.strided[0].compute_dtype == "bfloat16"
+    x = _frames(2, 3, seed=12)
+    a, b = old(x, src_offsets=(-1, 1)), new(x, src_offsets=(-1, 1))
+    for da, db in zip(a["disp"], b["disp"]):
+        assert db.dtype == tf.float32
+        np.testing.assert_array_equal(db.numpy(), da.numpy())
+    for key in ("rotation", "translation", "intrinsics"):
+        assert b[key].dtype == tf.float32
+        np.testing.assert_array_equal(b[key].numpy(), a[key].numpy(), err_msg=key)
+
+
 def test_loss_on_a_fixed_batch_is_unchanged(pair):
     _, old, new = pair
     _perturb_alike(old, new, seed=1)
     left, right = _frames(2, 3, seed=21), _frames(2, 3, seed=22)
     batch = {"left": left, "right": right, "baseline_m": tf.constant([0.54, 0.54]),
              "intrinsics_gt": tf.constant([[37.0, 61.0, 32.0, 16.0]] * 2)}
+    loss_cfg = dataclasses.replace(LossConfig(), num_scales=new.cfg.num_scales)
     results = []
     for m in (old, new):
         with tf.GradientTape() as tape:
             out = m(left, training=True, src_offsets=(-1, 1))
-            loss, terms = losses.total_loss(batch, out, LossConfig())
+            loss, terms = losses.total_loss(batch, out, loss_cfg)
         results.append((loss, terms, tape.gradient(loss, m.trainable_variables)))
     (la, ta, ga), (lb, tb, gb) = results
     assert np.isfinite(float(la)) and float(la) > 0
