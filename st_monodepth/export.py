@@ -18,6 +18,12 @@ The exported directory loads with plain ``tf.saved_model.load`` (no project impo
 
 uint8 and float32 inputs are separate concrete functions of the same ``tf.function``; the
 serving signatures are ``depth``, ``depth_uint8``, ``motion`` and ``motion_uint8``.
+
+The fixed-size formats (LiteRT, ONNX: ``export_litert.py``, ``export_onnx.py``) are built from
+the same module's ``fixed_depth`` / ``fixed_motion`` functions: uint8 input of exactly the
+training size, no resizing in the graph (the antialiased resize is not a LiteRT builtin, and a
+robot's camera has one size anyway), the same outputs. At the training size they compute what
+``depth`` / ``motion`` compute (the resizes there are identities).
 """
 from __future__ import annotations
 
@@ -30,11 +36,24 @@ import tensorflow as tf
 
 from . import geometry
 
+POSE_CONVENTION = "T_t_prime_to_t maps points from camera t' to camera t (metres)"
+
+
+class ExportError(RuntimeError):
+    """A part of the network cannot be expressed in the requested format (names the op)."""
+
 
 def _to_float(image):
     if image.dtype == tf.uint8:
         return tf.cast(image, tf.float32) / 255.0
     return tf.cast(image, tf.float32)
+
+
+def _with_structure(flat_fn, structure):
+    """``flat_fn`` (returns a flat list of tensors) returning ``structure``'s dict instead."""
+    def named(*images):
+        return tf.nest.pack_sequence_as(structure, flat_fn(*images))
+    return named
 
 
 class DepthMotionModule(tf.Module):
@@ -50,34 +69,50 @@ class DepthMotionModule(tf.Module):
         self.train_height = tf.Variable(int(train_height), trainable=False, name="train_height")
         self.train_width = tf.Variable(int(train_width), trainable=False, name="train_width")
         self._hw = (int(train_height), int(train_width))
+        # Constants for the fixed-size graphs: LiteRT keeps tf.Variables as resource variables
+        # that its interpreter only fills through a separate initialiser subgraph.
+        self._baseline = float(baseline_m)
+        self._intrinsics = [float(v) for v in np.asarray(intrinsics_train, np.float32)]
 
     def _prepare(self, image):
         image = _to_float(image)
         return tf.image.resize(image, self._hw, method="bilinear", antialias=True)
 
+    def _disparity(self, image_train_size):
+        """``[N, Ht, Wt, 3]`` float (0..1) -> left disparity ``[N, Ht, Wt, 1]``, fraction of W."""
+        return tf.cast(self.model.depth(image_train_size)[0][..., 0:1], tf.float32)
+
+    def _metric(self, disp_fraction, width, baseline_m, fx_train):
+        """Disparity (fraction of ``width``) -> ``{"depth": m, "disparity": px}``."""
+        w_f = tf.cast(width, tf.float32)
+        disp_px = disp_fraction * w_f
+        fx_in = fx_train * w_f / float(self._hw[1])
+        depth = baseline_m * fx_in / tf.maximum(disp_px, 1e-6)
+        return {"depth": depth, "disparity": disp_px}
+
+    def _pose(self, out):
+        """The motion network's dict -> float32 pose, with the 4x4 transform."""
+        rot = tf.cast(out["rotation"], tf.float32)
+        trans = tf.cast(out["translation"], tf.float32)
+        return {"T_t_prime_to_t": geometry.pose_vec_to_matrix(rot, trans),
+                "rotation": rot, "translation": trans,
+                "intrinsics": tf.cast(out["intrinsics"], tf.float32)}
+
     def _depth(self, image):
         shape = tf.shape(image)
         h, w = shape[1], shape[2]
-        disp = tf.cast(self.model.depth(self._prepare(image))[0][..., 0:1], tf.float32)
+        disp = self._disparity(self._prepare(image))
         disp = tf.image.resize(disp, tf.stack([h, w]), method="bilinear")[..., 0]
-        w_f = tf.cast(w, tf.float32)
-        disp_px = disp * w_f
-        fx_in = self.intrinsics_train[0] * w_f / tf.cast(self.train_width, tf.float32)
-        depth = self.baseline_m * fx_in / tf.maximum(disp_px, 1e-6)
-        return {"depth": depth, "disparity": disp_px}
+        return self._metric(disp, w, self.baseline_m, self.intrinsics_train[0])
 
     def _motion(self, image_t, image_t_prime):
         shape = tf.shape(image_t)
         h, w = tf.cast(shape[1], tf.float32), tf.cast(shape[2], tf.float32)
-        out = self.model.motion(self._prepare(image_t), self._prepare(image_t_prime))
-        rot = tf.cast(out["rotation"], tf.float32)
-        trans = tf.cast(out["translation"], tf.float32)
-        intr = tf.cast(out["intrinsics"], tf.float32)
+        out = self._pose(self.model.motion(self._prepare(image_t), self._prepare(image_t_prime)))
         sx = w / tf.cast(self.train_width, tf.float32)
         sy = h / tf.cast(self.train_height, tf.float32)
-        return {"T_t_prime_to_t": geometry.pose_vec_to_matrix(rot, trans),
-                "rotation": rot, "translation": trans,
-                "intrinsics": geometry.scale_intrinsics(intr, sx, sy)}
+        out["intrinsics"] = geometry.scale_intrinsics(out["intrinsics"], sx, sy)
+        return out
 
     @tf.function(jit_compile=False)
     def depth(self, image):
@@ -86,6 +121,50 @@ class DepthMotionModule(tf.Module):
     @tf.function(jit_compile=False)
     def motion(self, image_t, image_t_prime):
         return self._motion(image_t, image_t_prime)
+
+    # -- the fixed-size graphs of the LiteRT and ONNX exports --------------------------------
+    def fixed_spec(self, batch: int | None = 1) -> tf.TensorSpec:
+        """uint8 ``[batch, Ht, Wt, 3]``: the only input the fixed-size graphs take."""
+        return tf.TensorSpec([batch, *self._hw, 3], tf.uint8)
+
+    def fixed_depth(self, image):
+        """uint8 ``[N, Ht, Wt, 3]`` -> ``depth`` (m) and ``disparity`` (px), ``[N, Ht, Wt]``."""
+        return self._metric(self._disparity(_to_float(image))[..., 0], self._hw[1],
+                            self._baseline, self._intrinsics[0])
+
+    def fixed_motion(self, image_t, image_t_prime):
+        """Two uint8 ``[N, Ht, Wt, 3]`` -> the ``motion`` outputs, intrinsics in pixels of
+        the training size."""
+        return self._pose(self.model.motion(_to_float(image_t), _to_float(image_t_prime)))
+
+    def fixed_functions(self, batch: int | None = 1) -> dict:
+        """``{"depth": (fn, specs), "motion": (fn, specs)}``: the fixed-size graphs as
+        ``tf.function`` s with the weights frozen into constants, and their input specs.
+
+        Frozen because the LiteRT converter kept this model's Keras 3 variables (which share
+        one name per layer type) as resource variables: the interpreter then reads
+        uninitialised ones and every output is NaN. The frozen graph is variable-free, so the
+        converters see plain constants, and the wrapper restores the named outputs.
+        """
+        from tensorflow.python.framework.convert_to_constants import \
+            convert_variables_to_constants_v2
+        spec = self.fixed_spec(batch)
+        graphs = {"depth": (self.fixed_depth, ("image",)),
+                  "motion": (self.fixed_motion, ("image_t", "image_t_prime"))}
+        out = {}
+        for name, (fn, inputs) in graphs.items():
+            specs = [tf.TensorSpec.from_spec(spec, n) for n in inputs]
+            concrete = tf.function(fn, autograph=False).get_concrete_function(*specs)
+            frozen = convert_variables_to_constants_v2(concrete)
+            out[name] = (tf.function(_with_structure(frozen, concrete.structured_outputs),
+                                     input_signature=specs, autograph=False), specs)
+        return out
+
+    def metadata(self) -> dict:
+        """The constants every export carries (JSON-serialisable)."""
+        return {"baseline_m": self._baseline, "intrinsics_train": list(self._intrinsics),
+                "train_height": self._hw[0], "train_width": self._hw[1],
+                "pose_convention": POSE_CONVENTION}
 
 
 def export_saved_model(model, out_dir: str | os.PathLike, baseline_m: float, intrinsics_train,
@@ -100,18 +179,44 @@ def export_saved_model(model, out_dir: str | os.PathLike, baseline_m: float, int
         signatures["motion" + suffix] = module.motion.get_concrete_function(img(dt), img(dt))
     signatures["serving_default"] = signatures["depth"]
     tf.saved_model.save(module, str(out_dir), signatures=signatures)
-    meta = {"baseline_m": float(baseline_m),
-            "intrinsics_train": [float(v) for v in np.asarray(intrinsics_train)],
-            "train_height": int(train_height), "train_width": int(train_width),
-            "pose_convention": "T_t_prime_to_t maps points from camera t' to camera t (metres)",
-            **(metadata or {})}
+    meta = {**module.metadata(), "format": "saved_model", **(metadata or {})}
     (out_dir / "st_monodepth.json").write_text(json.dumps(meta, indent=2))
     return out_dir
 
 
+FORMATS = ("saved_model", "litert", "onnx")
+
+
+def export_model(model, out_dir: str | os.PathLike, baseline_m: float, intrinsics_train,
+                 train_height: int, train_width: int, fmt: str = "saved_model",
+                 quantize: str = "none", metadata: dict | None = None) -> Path:
+    """Write ``model`` in one of :data:`FORMATS` to ``out_dir`` (a directory).
+
+    ``saved_model``: :func:`export_saved_model`. ``litert``: ``depth.tflite``,
+    ``motion.tflite`` and the ``st_monodepth.json`` sidecar (``export_litert.py``).
+    ``onnx``: ``depth.onnx`` and ``motion.onnx`` with the constants in ``metadata_props``
+    (``export_onnx.py``). ``quantize`` (``none``, ``fp16``, ``int8``) is for LiteRT only.
+    """
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown export format {fmt!r}; formats are {list(FORMATS)}")
+    if quantize != "none" and fmt != "litert":
+        raise ValueError(f"--quantize {quantize} applies to the litert format only, not {fmt}")
+    if fmt == "saved_model":
+        return export_saved_model(model, out_dir, baseline_m, intrinsics_train, train_height,
+                                  train_width, metadata)
+    module = DepthMotionModule(model, baseline_m, intrinsics_train, train_height, train_width)
+    meta = {**module.metadata(), **(metadata or {})}
+    if fmt == "litert":
+        from .export_litert import export_litert
+        return export_litert(module, out_dir, quantize, meta)
+    from .export_onnx import export_onnx
+    return export_onnx(module, out_dir, meta)
+
+
 def export_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike,
-               baseline_m: float | None = None) -> Path:
-    """Export a training run's latest checkpoint.
+               baseline_m: float | None = None, fmt: str = "saved_model",
+               quantize: str = "none") -> Path:
+    """Export a training run's latest checkpoint in format ``fmt`` (:func:`export_model`).
 
     The baseline is the one the run trained with (the mean of its data, stored in
     ``RUN/data_info.json`` by the trainer CLI) unless given.
@@ -127,8 +232,9 @@ def export_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike,
         baseline_m = float(info["baseline_m"])
     if not np.all(np.isfinite(intr)) or intr[0] <= 0:
         raise ValueError(f"run {run_dir} has no valid learned intrinsics ({intr}); was it trained?")
-    return export_saved_model(model, out_dir, baseline_m, intr, cfg.data.height, cfg.data.width,
-                              metadata={"run": str(run_dir), "arch": cfg.model.arch})
+    return export_model(model, out_dir, baseline_m, intr, cfg.data.height, cfg.data.width,
+                        fmt=fmt, quantize=quantize,
+                        metadata={"run": str(run_dir), "arch": cfg.model.arch})
 
 
 def load_predictor(run: str | os.PathLike | None = None, model: str | os.PathLike | None = None):
