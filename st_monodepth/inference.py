@@ -1,8 +1,10 @@
-"""Running an exported model on a user's video or image folder.
+"""Running an exported model on a user's video, image folder or single image.
 
 Reads frames with OpenCV, predicts per-frame metric depth and per-pair motion and intrinsics,
 chains the motion into a trajectory and writes everything a user needs to inspect or
-evaluate it (``tools/infer.py`` is the command line).
+evaluate it (``tools/infer.py`` is the command line). The model may be any export
+(SavedModel, LiteRT, ONNX; ``predictors.open_model``); only the SavedModel needs TensorFlow.
+A single image gets its depth, preview and the learned intrinsics; motion needs two frames.
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ import cv2
 import numpy as np
 
 from . import evaluation
+from .predictors import ModelError, open_model
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm")
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".mpg", ".mpeg", ".m4v")
@@ -31,7 +34,7 @@ class FrameSource:
     path: Path
     fps: float
     count: int
-    kind: str  # "video" or "folder"
+    kind: str  # "video", "folder" or "image"
 
     @classmethod
     def open(cls, path: str | os.PathLike, fps: float | None = None) -> "FrameSource":
@@ -46,7 +49,9 @@ class FrameSource:
             src._files = files
             return src
         if path.suffix.lower() in IMAGE_EXTENSIONS:
-            raise InputError(f"{path} is a single image; pass a folder of frames or a video")
+            src = cls(path, fps or 10.0, 1, "image")
+            src._files = [path]
+            return src
         cap = cv2.VideoCapture(str(path))
         if not cap.isOpened():
             raise InputError(f"{path} is not a video OpenCV can open")
@@ -59,7 +64,7 @@ class FrameSource:
         return cls(path, fps or (video_fps if video_fps and video_fps > 0 else 10.0), n, "video")
 
     def frames(self) -> Iterator[np.ndarray]:
-        if self.kind == "folder":
+        if self.kind in ("folder", "image"):
             for f in self._files:
                 img = cv2.imread(str(f), cv2.IMREAD_COLOR)
                 if img is None:
@@ -110,17 +115,21 @@ def plot_trajectory(path: Path, poses: np.ndarray, title: str = "") -> None:
 
 def run_inference(model_dir: str | os.PathLike, input_path: str | os.PathLike,
                   out_dir: str | os.PathLike, fps: float | None = None,
-                  max_frames: int | None = None) -> dict:
-    """Depth for every frame, motion and intrinsics for every consecutive pair."""
-    import tensorflow as tf
+                  max_frames: int | None = None, num_threads: int | None = None) -> dict:
+    """Depth for every frame, motion and intrinsics for every consecutive pair.
+
+    ``model_dir``: any export (SavedModel dir, ``.tflite`` file or dir, ``.onnx`` file or
+    dir). A single image (or a one-frame input) writes depth, preview and ``intrinsics.json``
+    with the learned intrinsics at its size, and no trajectory: motion needs two frames.
+    """
     src = FrameSource.open(input_path, fps)
+    try:
+        model = open_model(model_dir, num_threads=num_threads)
+    except ModelError as e:
+        raise InputError(str(e)) from e
     out = Path(out_dir)
     (out / "depth").mkdir(parents=True, exist_ok=True)
     (out / "preview").mkdir(parents=True, exist_ok=True)
-    try:
-        model = tf.saved_model.load(str(model_dir))
-    except (OSError, IOError, ValueError) as e:
-        raise InputError(f"{model_dir} is not a SavedModel written by tools/export.py: {e}") from e
     rel, intrinsics, prev = [], [], None
     n = 0
     for i, frame in enumerate(src.frames()):
@@ -129,33 +138,44 @@ def run_inference(model_dir: str | os.PathLike, input_path: str | os.PathLike,
         if prev is not None and frame.shape != prev.shape:
             raise InputError(f"frame {i} has size {frame.shape[1]}x{frame.shape[0]}, "
                              f"the previous {prev.shape[1]}x{prev.shape[0]}")
-        x = tf.constant(frame[None])
-        d = model.depth(x)
-        depth = d["depth"].numpy()[0]
-        save_depth_png(out / "depth" / f"{i:06d}.png", depth)
-        prev_rgb = colorize_disparity(d["disparity"].numpy()[0])
+        d = model.depth(frame)
+        save_depth_png(out / "depth" / f"{i:06d}.png", d["depth"])
+        prev_rgb = colorize_disparity(d["disparity"])
         cv2.imwrite(str(out / "preview" / f"{i:06d}.jpg"),
                     cv2.cvtColor(np.concatenate([frame, prev_rgb], axis=0), cv2.COLOR_RGB2BGR))
-        if prev is not None:
-            m = model.motion(x, tf.constant(prev[None]))
-            rel.append(m["T_t_prime_to_t"].numpy()[0].astype(np.float64))
-            intrinsics.append(m["intrinsics"].numpy()[0].tolist())
+        if prev is not None and model.has_motion:
+            m = model.motion(frame, prev)
+            rel.append(np.asarray(m["T_t_prime_to_t"], np.float64))
+            intrinsics.append([float(v) for v in m["intrinsics"]])
         prev = frame
         n += 1
     if n == 0:
         raise InputError(f"{input_path}: no frames read")
-    poses = evaluation.chain_relative_poses(np.stack(rel) if rel else np.zeros((0, 4, 4)))
-    evaluation.write_kitti_poses(out / "trajectory_kitti.txt", poses)
-    evaluation.write_tum_trajectory(out / "trajectory_tum.txt", poses, np.arange(n) / src.fps)
-    plot_trajectory(out / "trajectory.png", poses)
     h, w = prev.shape[:2]
-    mean = np.mean(intrinsics, axis=0).tolist() if intrinsics else None
-    summary = {"input": str(input_path), "frames": n, "fps": src.fps, "width": w, "height": h,
+    summary = {"input": str(input_path), "model": str(model_dir), "model_format": model.format,
+               "frames": n, "fps": src.fps, "width": w, "height": h,
                "intrinsics_units": f"pixels of the input size {w}x{h}",
-               "intrinsics_mean": dict(zip(("fx", "fy", "x0", "y0"), mean)) if mean else None,
-               "intrinsics_per_pair": [dict(zip(("fx", "fy", "x0", "y0"), k)) for k in intrinsics],
-               "trajectory": {"kitti": "trajectory_kitti.txt", "tum": "trajectory_tum.txt",
-                              "convention": "camera-to-world poses, world = first camera"},
                "depth_png": "depth/NNNNNN.png: uint16, metres x 256"}
+    if n == 1 or not model.has_motion:
+        # No pair to run the motion network on: report the learned intrinsics instead.
+        k = model.intrinsics_at(h, w).tolist()
+        summary.update({
+            "motion": ("skipped: motion needs two frames" if n == 1
+                       else f"skipped: {model_dir} has no motion network"),
+            "intrinsics_mean": dict(zip(("fx", "fy", "x0", "y0"), k)),
+            "intrinsics_source": "learned (the training run's mean), scaled to the input size",
+            "intrinsics_per_pair": []})
+    else:
+        poses = evaluation.chain_relative_poses(np.stack(rel))
+        evaluation.write_kitti_poses(out / "trajectory_kitti.txt", poses)
+        evaluation.write_tum_trajectory(out / "trajectory_tum.txt", poses, np.arange(n) / src.fps)
+        plot_trajectory(out / "trajectory.png", poses)
+        mean = np.mean(intrinsics, axis=0).tolist()
+        summary.update({
+            "intrinsics_mean": dict(zip(("fx", "fy", "x0", "y0"), mean)),
+            "intrinsics_source": "the motion network, mean over consecutive pairs",
+            "intrinsics_per_pair": [dict(zip(("fx", "fy", "x0", "y0"), k)) for k in intrinsics],
+            "trajectory": {"kitti": "trajectory_kitti.txt", "tum": "trajectory_tum.txt",
+                           "convention": "camera-to-world poses, world = first camera"}})
     (out / "intrinsics.json").write_text(json.dumps(summary, indent=2))
     return summary
