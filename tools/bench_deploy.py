@@ -1,0 +1,141 @@
+#!/usr/bin/env python3
+"""Per-frame depth latency and file size of every export format, side by side in one run.
+
+    python tools/bench_deploy.py [--size cpu|paper] [--repeats N] [--json results/deploy.json]
+
+:func:`bench_deploy` exports one model (untrained weights: speed does not depend on them) as
+a SavedModel, LiteRT fp32 / fp16 / int8 (dynamic range) and ONNX, then times one uint8 frame
+of the training size through each ``depth`` graph: the SavedModel's ``depth_uint8``
+signature (TensorFlow, its default threads), LiteRT with XNNPACK on 2 threads and ONNX
+Runtime's CPU provider on 2 threads. It also reports each export's agreement with the
+SavedModel on that frame (median relative depth difference), which tells what quantisation
+costs. Everything runs in one process, so the ratios compare like with like on a shared
+machine; the absolute milliseconds are only indicative.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+from _cli import run_main
+
+THREADS = 2
+VARIANTS = ("saved_model", "litert_fp32", "litert_fp16", "litert_int8", "onnx")
+
+
+def _median_ms(fn, repeats: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def _bytes(path: Path) -> int:
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.is_dir() \
+        else path.stat().st_size
+
+
+def bench_deploy(cfg, out_dir, repeats: int = 10) -> dict:
+    """Export ``cfg``'s model (at ``cfg.data`` size, float32) in every format under
+    ``out_dir`` and time per-frame depth.
+
+    Returns ``{"height", "width", "repeats", "threads", "depth_ms": {variant: median ms},
+    "depth_bytes": {variant: bytes of the depth network}, "total_bytes": {variant: bytes of
+    the whole export}, "median_rel_diff_vs_saved_model": {variant: float}}`` with variants
+    :data:`VARIANTS`. ``depth_bytes`` of the SavedModel is its whole directory (depth and
+    motion share the weights there).
+    """
+    import numpy as np
+    import onnxruntime as ort
+    import tensorflow as tf
+    from ai_edge_litert.interpreter import Interpreter
+    from st_monodepth.export import export_model
+    from st_monodepth.model import build_model
+    from st_monodepth.training import set_precision
+
+    out_dir = Path(out_dir)
+    h, w = cfg.data.height, cfg.data.width
+    set_precision("float32")   # the exports are float32 graphs; quantisation is the variant
+    model = build_model(cfg.model, h, w, seed=0)
+    model.build_variables()
+    consts = (0.54, [0.58 * w, 1.92 * h, 0.5 * w, 0.5 * h], h, w)
+    dirs = {"saved_model": out_dir / "saved_model", "onnx": out_dir / "onnx"}
+    export_model(model, dirs["saved_model"], *consts, fmt="saved_model")
+    export_model(model, dirs["onnx"], *consts, fmt="onnx")
+    for q in ("fp32", "fp16", "int8"):
+        dirs[f"litert_{q}"] = out_dir / f"litert_{q}"
+        export_model(model, dirs[f"litert_{q}"], *consts, fmt="litert",
+                     quantize="none" if q == "fp32" else q)
+
+    frame = np.random.default_rng(0).integers(0, 256, (1, h, w, 3), dtype=np.uint8)
+    runners = {}
+    saved = tf.saved_model.load(str(dirs["saved_model"])).signatures["depth_uint8"]
+    frame_tf = tf.constant(frame)
+    runners["saved_model"] = lambda: saved(image=frame_tf)["depth"].numpy()[0]
+    for q in ("fp32", "fp16", "int8"):
+        runner = Interpreter(model_path=str(dirs[f"litert_{q}"] / "depth.tflite"),
+                             num_threads=THREADS).get_signature_runner()
+        runners[f"litert_{q}"] = lambda r=runner: r(image=frame)["depth"][0]
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = THREADS
+    sess = ort.InferenceSession(str(dirs["onnx"] / "depth.onnx"), sess_options=opts,
+                                providers=["CPUExecutionProvider"])
+    runners["onnx"] = lambda: sess.run(["depth"], {"image": frame})[0][0]
+
+    ref = runners["saved_model"]()
+    report = {"height": h, "width": w, "repeats": repeats, "threads": THREADS,
+              "depth_ms": {}, "depth_bytes": {}, "total_bytes": {},
+              "median_rel_diff_vs_saved_model": {}}
+    for name in VARIANTS:
+        report["depth_ms"][name] = _median_ms(runners[name], repeats)
+        depth = runners[name]()
+        report["median_rel_diff_vs_saved_model"][name] = float(np.median(np.abs(depth / ref - 1)))
+        d = dirs[name]
+        report["total_bytes"][name] = _bytes(d)
+        report["depth_bytes"][name] = _bytes(d) if name == "saved_model" else _bytes(
+            d / ("depth.onnx" if name == "onnx" else "depth.tflite"))
+    return report
+
+
+def format_table(report: dict) -> str:
+    """A Markdown table of one :func:`bench_deploy` report."""
+    ref = report["depth_ms"]["saved_model"]
+    lines = [f"| {report['width']}x{report['height']} | depth ms/frame | vs SavedModel | "
+             "depth file MB | median rel. depth diff vs SavedModel |", "|---|---|---|---|---|"]
+    for name in VARIANTS:
+        ms = report["depth_ms"][name]
+        lines.append(f"| {name} | {ms:.1f} | {ref / ms:.2f}x | "
+                     f"{report['depth_bytes'][name] / 1e6:.2f} | "
+                     f"{report['median_rel_diff_vs_saved_model'][name]:.1e} |")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    import tempfile
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--size", action="append", choices=("cpu", "paper"),
+                   help="preset whose model and resolution to time (repeatable; default cpu)")
+    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--json", help="write the reports here")
+    args = p.parse_args(argv)
+    from st_monodepth.config import Config
+    reports = {}
+    for size in args.size or ["cpu"]:
+        with tempfile.TemporaryDirectory() as tmp:
+            reports[size] = bench_deploy(Config.load(size), tmp, args.repeats)
+        print(format_table(reports[size]), flush=True)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(reports, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    run_main(main)
