@@ -349,6 +349,10 @@ def test_bench_deploy_reports_every_variant_at_toy_size(tmp_path):
     assert r["median_rel_diff_vs_saved_model"]["saved_model"] == 0.0
     assert r["median_rel_diff_vs_saved_model"]["litert_fp32"] <= DEPTH_REL
     assert r["median_rel_diff_vs_saved_model"]["onnx"] <= DEPTH_REL
+    for name in ("litert_fp32", "onnx"):
+        m = r["motion_diff_vs_saved_model"][name]
+        assert m["translation_m"] <= TRANS_M and m["rotation_rad"] <= ROT_RAD
+        assert m["fx_px"] <= FX_PX
     # (No size ratio at this size: dynamic-range quantisation leaves tensors under 1024
     # elements in float32, i.e. all of this toy model's.)
     assert all(v > 0 for v in r["depth_bytes"].values())

@@ -8,8 +8,8 @@ a SavedModel, LiteRT fp32 / fp16 / int8 (dynamic range) and ONNX, then times one
 of the training size through each ``depth`` graph: the SavedModel's ``depth_uint8``
 signature (TensorFlow, its default threads), LiteRT with XNNPACK on 2 threads and ONNX
 Runtime's CPU provider on 2 threads. It also reports each export's agreement with the
-SavedModel on that frame (median relative depth difference), which tells what quantisation
-costs. Everything runs in one process, so the ratios compare like with like on a shared
+SavedModel (median relative depth difference; largest translation, rotation and fx
+difference of the motion network on one pair), which tells what quantisation costs. Everything runs in one process, so the ratios compare like with like on a shared
 machine; the absolute milliseconds are only indicative.
 """
 from __future__ import annotations
@@ -42,15 +42,34 @@ def _bytes(path: Path) -> int:
         else path.stat().st_size
 
 
+def _smooth_frames(h: int, w: int, seed: int = 0):
+    """Two uint8 ``[1, h, w, 3]`` frames: random colours at 1/4 resolution, upsampled."""
+    import cv2
+    import numpy as np
+    rng = np.random.default_rng(seed)
+    small = rng.integers(0, 256, (2, max(h // 4, 1), max(w // 4, 1), 3), dtype=np.uint8)
+    return [cv2.resize(s, (w, h), interpolation=cv2.INTER_CUBIC)[None] for s in small]
+
+
+def _motion_outputs(dirs: dict, pair) -> dict:
+    """``{variant: motion outputs of the pair}`` through each export (at the training size,
+    so the predictors do no resizing)."""
+    from st_monodepth.predictors import open_model
+    return {name: open_model(d, num_threads=THREADS).motion(pair[0][0], pair[1][0])
+            for name, d in dirs.items()}
+
+
 def bench_deploy(cfg, out_dir, repeats: int = 10) -> dict:
     """Export ``cfg``'s model (at ``cfg.data`` size, float32) in every format under
     ``out_dir`` and time per-frame depth.
 
     Returns ``{"height", "width", "repeats", "threads", "depth_ms": {variant: median ms},
     "depth_bytes": {variant: bytes of the depth network}, "total_bytes": {variant: bytes of
-    the whole export}, "median_rel_diff_vs_saved_model": {variant: float}}`` with variants
-    :data:`VARIANTS`. ``depth_bytes`` of the SavedModel is its whole directory (depth and
-    motion share the weights there).
+    the whole export}, "median_rel_diff_vs_saved_model": {variant: float}, "motion_diff_vs_
+    saved_model": {variant: {"translation_m", "rotation_rad", "fx_px"}}}`` (largest absolute
+    differences) with variants :data:`VARIANTS`. ``depth_bytes`` of the SavedModel is its
+    whole directory (depth and motion share the weights there). The frames are smooth random
+    colour fields (white noise would be an unusually easy input for the network).
     """
     import numpy as np
     import onnxruntime as ort
@@ -74,7 +93,7 @@ def bench_deploy(cfg, out_dir, repeats: int = 10) -> dict:
         export_model(model, dirs[f"litert_{q}"], *consts, fmt="litert",
                      quantize="none" if q == "fp32" else q)
 
-    frame = np.random.default_rng(0).integers(0, 256, (1, h, w, 3), dtype=np.uint8)
+    frame, frame2 = _smooth_frames(h, w)
     runners = {}
     saved = tf.saved_model.load(str(dirs["saved_model"])).signatures["depth_uint8"]
     frame_tf = tf.constant(frame)
@@ -89,14 +108,20 @@ def bench_deploy(cfg, out_dir, repeats: int = 10) -> dict:
                                 providers=["CPUExecutionProvider"])
     runners["onnx"] = lambda: sess.run(["depth"], {"image": frame})[0][0]
 
-    ref = runners["saved_model"]()
+    motions = _motion_outputs(dirs, pair=(frame2, frame))
+    ref, ref_m = runners["saved_model"](), motions["saved_model"]
     report = {"height": h, "width": w, "repeats": repeats, "threads": THREADS,
               "depth_ms": {}, "depth_bytes": {}, "total_bytes": {},
-              "median_rel_diff_vs_saved_model": {}}
+              "median_rel_diff_vs_saved_model": {}, "motion_diff_vs_saved_model": {}}
     for name in VARIANTS:
         report["depth_ms"][name] = _median_ms(runners[name], repeats)
         depth = runners[name]()
         report["median_rel_diff_vs_saved_model"][name] = float(np.median(np.abs(depth / ref - 1)))
+        m = motions[name]
+        report["motion_diff_vs_saved_model"][name] = {
+            "translation_m": float(np.max(np.abs(m["translation"] - ref_m["translation"]))),
+            "rotation_rad": float(np.max(np.abs(m["rotation"] - ref_m["rotation"]))),
+            "fx_px": float(abs(m["intrinsics"][0] - ref_m["intrinsics"][0]))}
         d = dirs[name]
         report["total_bytes"][name] = _bytes(d)
         report["depth_bytes"][name] = _bytes(d) if name == "saved_model" else _bytes(
@@ -107,13 +132,16 @@ def bench_deploy(cfg, out_dir, repeats: int = 10) -> dict:
 def format_table(report: dict) -> str:
     """A Markdown table of one :func:`bench_deploy` report."""
     ref = report["depth_ms"]["saved_model"]
-    lines = [f"| {report['width']}x{report['height']} | depth ms/frame | vs SavedModel | "
-             "depth file MB | median rel. depth diff vs SavedModel |", "|---|---|---|---|---|"]
+    lines = [f"| {report['width']}x{report['height']} | depth ms/frame | speed vs SavedModel | "
+             "depth file MB | median rel. depth diff | max translation diff m | "
+             "max rotation diff rad | fx diff px |", "|---|---|---|---|---|---|---|---|"]
     for name in VARIANTS:
         ms = report["depth_ms"][name]
+        m = report["motion_diff_vs_saved_model"][name]
         lines.append(f"| {name} | {ms:.1f} | {ref / ms:.2f}x | "
                      f"{report['depth_bytes'][name] / 1e6:.2f} | "
-                     f"{report['median_rel_diff_vs_saved_model'][name]:.1e} |")
+                     f"{report['median_rel_diff_vs_saved_model'][name]:.1e} | "
+                     f"{m['translation_m']:.1e} | {m['rotation_rad']:.1e} | {m['fx_px']:.1e} |")
     return "\n".join(lines)
 
 
