@@ -183,19 +183,21 @@ def _kitti_frames() -> list[Path]:
     return sorted(d.glob("*.png"))[:2] if d.is_dir() else []
 
 
-# Installed in the fresh interpreter before anything else: importing TensorFlow or the project
-# raises, as on a robot without them.
-_BLOCKER = textwrap.dedent("""
-    import sys
-    class _Block:
-        def find_spec(self, name, path=None, target=None):
-            if name.split(".")[0] in ("tensorflow", "st_monodepth", "keras", "tf2onnx"):
-                raise ImportError(f"{name} is blocked in this test")
-            return None
-    sys.meta_path.insert(0, _Block())
-    for m in [m for m in sys.modules if m.split(".")[0] in ("tensorflow", "st_monodepth")]:
-        del sys.modules[m]
-""")
+def _blocker(*packages: str) -> str:
+    """Python code that, run first in a fresh interpreter, makes importing any of
+    ``packages`` raise ImportError, as on a robot without them."""
+    return textwrap.dedent(f"""
+        import sys
+        class _Block:
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] in {packages!r}:
+                    raise ModuleNotFoundError(f"{{name}} is blocked in this test")
+                return None
+        sys.meta_path.insert(0, _Block())
+    """)
+
+
+_NO_TF = ("tensorflow", "keras", "tf2onnx")
 
 
 def test_runs_without_tensorflow_on_real_kitti_frames(deploy_run, exports, saved, tmp_path):
@@ -206,7 +208,7 @@ def test_runs_without_tensorflow_on_real_kitti_frames(deploy_run, exports, saved
     rgb = [cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB) for f in files]
     batch = np.stack([cv2.resize(x, (w, h), interpolation=cv2.INTER_AREA) for x in rgb])
     np.save(tmp_path / "frames.npy", batch)
-    script = _BLOCKER + textwrap.dedent(f"""
+    script = _blocker(*_NO_TF, "st_monodepth") + textwrap.dedent(f"""
         import json, numpy as np
         try:
             import tensorflow
@@ -265,9 +267,14 @@ def test_infer_on_a_single_image(deploy_run, exports, saved, tmp_path, fmt):
         from st_monodepth.inference import run_inference
         run_inference(model, src, out)
     else:
-        r = subprocess.run([sys.executable, str(REPO / "tools" / "infer.py"), "--model",
-                            str(model), "--input", str(src), "--out", str(out)],
-                           capture_output=True, text=True, timeout=300)
+        # tools/infer.py itself, where TensorFlow cannot be imported: these formats need none.
+        argv = [str(REPO / "tools" / "infer.py"), "--model", str(model), "--input", str(src),
+                "--out", str(out)]
+        script = _blocker(*_NO_TF) + (f"import runpy; sys.argv = {argv!r}; "
+                                      f"sys.path.insert(0, {str(REPO / 'tools')!r}); "
+                                      f"runpy.run_path(sys.argv[0], run_name='__main__')")
+        r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                           timeout=300)
         assert r.returncode == 0, r.stderr[-3000:]
         assert "motion skipped: motion needs two frames" in r.stdout and f"{fmt} model" in r.stdout
     d = cv2.imread(str(out / "depth" / "000000.png"), cv2.IMREAD_UNCHANGED)
@@ -345,7 +352,7 @@ def test_bench_deploy_reports_every_variant_at_toy_size(tmp_path):
                       "data.width=32")
     r = bench_deploy.bench_deploy(cfg, tmp_path, repeats=2)
     assert set(r["depth_ms"]) == set(bench_deploy.VARIANTS)
-    assert all(v > 0 for v in r["depth_ms"].values())
+    assert all(0 < r["depth_ms_min"][k] <= v for k, v in r["depth_ms"].items())
     assert r["median_rel_diff_vs_saved_model"]["saved_model"] == 0.0
     assert r["median_rel_diff_vs_saved_model"]["litert_fp32"] <= DEPTH_REL
     assert r["median_rel_diff_vs_saved_model"]["onnx"] <= DEPTH_REL
@@ -359,3 +366,23 @@ def test_bench_deploy_reports_every_variant_at_toy_size(tmp_path):
     assert r["total_bytes"]["saved_model"] >= r["depth_bytes"]["saved_model"]
     assert (r["height"], r["width"]) == (16, 32)
     assert "litert_int8" in bench_deploy.format_table(r)
+
+
+def _readme_litert_example() -> str:
+    text = (REPO / "README.md").read_text()
+    start = text.index("<!-- litert-example -->")
+    block = text[start:].split("```python\n", 1)[1].split("```", 1)[0]
+    return block
+
+
+def test_readme_litert_example_runs_with_only_litert_and_numpy(exports, tmp_path):
+    code = _readme_litert_example()
+    assert len(code.strip().splitlines()) <= 10
+    assert "models/kitti_litert" in code
+    script = (_blocker(*_NO_TF, "st_monodepth", "cv2", "onnxruntime")
+              + code.replace("models/kitti_litert", str(exports["litert"]))
+              + "\nassert depth_m.ndim == 2 and depth_m.min() > 0 and T.shape == (4, 4)"
+              + " and K.shape == (4,)\nprint('OK')\n")
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
+                       cwd=tmp_path)
+    assert r.returncode == 0 and "OK" in r.stdout, r.stderr[-3000:]

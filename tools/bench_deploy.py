@@ -26,15 +26,15 @@ THREADS = 2
 VARIANTS = ("saved_model", "litert_fp32", "litert_fp16", "litert_int8", "onnx")
 
 
-def _median_ms(fn, repeats: int, warmup: int = 2) -> float:
+def _times_ms(fn, repeats: int, warmup: int = 2) -> list[float]:
     for _ in range(warmup):
         fn()
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+        times.append(1e3 * (time.perf_counter() - t0))
+    return times
 
 
 def _bytes(path: Path) -> int:
@@ -64,6 +64,7 @@ def bench_deploy(cfg, out_dir, repeats: int = 10) -> dict:
     ``out_dir`` and time per-frame depth.
 
     Returns ``{"height", "width", "repeats", "threads", "depth_ms": {variant: median ms},
+    "depth_ms_min": {variant: fastest repeat, ms; on a busy machine the least disturbed},
     "depth_bytes": {variant: bytes of the depth network}, "total_bytes": {variant: bytes of
     the whole export}, "median_rel_diff_vs_saved_model": {variant: float}, "motion_diff_vs_
     saved_model": {variant: {"translation_m", "rotation_rad", "fx_px"}}}`` (largest absolute
@@ -111,10 +112,12 @@ def bench_deploy(cfg, out_dir, repeats: int = 10) -> dict:
     motions = _motion_outputs(dirs, pair=(frame2, frame))
     ref, ref_m = runners["saved_model"](), motions["saved_model"]
     report = {"height": h, "width": w, "repeats": repeats, "threads": THREADS,
-              "depth_ms": {}, "depth_bytes": {}, "total_bytes": {},
+              "depth_ms": {}, "depth_ms_min": {}, "depth_bytes": {}, "total_bytes": {},
               "median_rel_diff_vs_saved_model": {}, "motion_diff_vs_saved_model": {}}
     for name in VARIANTS:
-        report["depth_ms"][name] = _median_ms(runners[name], repeats)
+        times = _times_ms(runners[name], repeats)
+        report["depth_ms"][name] = statistics.median(times)
+        report["depth_ms_min"][name] = min(times)
         depth = runners[name]()
         report["median_rel_diff_vs_saved_model"][name] = float(np.median(np.abs(depth / ref - 1)))
         m = motions[name]
@@ -132,13 +135,13 @@ def bench_deploy(cfg, out_dir, repeats: int = 10) -> dict:
 def format_table(report: dict) -> str:
     """A Markdown table of one :func:`bench_deploy` report."""
     ref = report["depth_ms"]["saved_model"]
-    lines = [f"| {report['width']}x{report['height']} | depth ms/frame | speed vs SavedModel | "
+    lines = [f"| {report['width']}x{report['height']} | depth ms/frame (median, min) | speed vs SavedModel | "
              "depth file MB | median rel. depth diff | max translation diff m | "
              "max rotation diff rad | fx diff px |", "|---|---|---|---|---|---|---|---|"]
     for name in VARIANTS:
         ms = report["depth_ms"][name]
         m = report["motion_diff_vs_saved_model"][name]
-        lines.append(f"| {name} | {ms:.1f} | {ref / ms:.2f}x | "
+        lines.append(f"| {name} | {ms:.1f}, {report['depth_ms_min'][name]:.1f} | {ref / ms:.2f}x | "
                      f"{report['depth_bytes'][name] / 1e6:.2f} | "
                      f"{report['median_rel_diff_vs_saved_model'][name]:.1e} | "
                      f"{m['translation_m']:.1e} | {m['rotation_rad']:.1e} | {m['fx_px']:.1e} |")
