@@ -39,6 +39,7 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) tools/bench.py --json results/bench.json
+	$(PY) tools/bench_deploy.py --size cpu --size paper --repeats 20 --json results/bench_deploy.json
 
 bench-quick: $(STAMP)
 	$(PY) tools/bench.py --json results/bench_quick.json --quick

@@ -50,6 +50,15 @@ def test_summary_ratios_from_measured_rows():
     # Demand is the fastest step of the size (bf16 combined: 8 samples/s).
     assert s["pipeline_over_train_demand"]["s"]["png"] == pytest.approx(2.0)
     assert s["pipeline_over_train_demand"]["s"]["cached"] == pytest.approx(10.0)
+    assert s["bf16_ratio_applicable"]            # no machine info: nothing says otherwise
+    report["machine"] = {"native_bf16": False}
+    assert not bench.summarise(report)["bf16_ratio_applicable"]
+    text = bench.format_table({**report, "summary": bench.summarise(report),
+                               "machine": {"cpu_count": 2, "tensorflow": "x", "date": "d",
+                                           "cpu_flags": ["avx2"], "native_bf16": False,
+                                           "native_bf16_reason": "none"},
+                               "peak_rss_mb": 1.0, "seconds": 1.0})
+    assert "not applicable" in text and "CPU flags: avx2; native bf16: no" in text
 
 
 @pytest.mark.slow

@@ -330,15 +330,15 @@ def summarise(report: dict) -> dict:
             f32, bf16 = find(arch, "float32", size), find(arch, "mixed_bfloat16", size)
             if f32 and bf16:
                 out["bf16_over_fp32_speed"][f"{arch}/{size}"] = f32["step_s"] / bf16["step_s"]
-    # Without native bfloat16 the ratio measures TensorFlow's emulation, not the hardware:
-    # recorded, but no target applies to it.
-    out["bf16_ratio_applicable"] = bool(report.get("machine", {}).get("native_bf16", True))
         pipe = report.get("pipeline", {}).get(size)
         if pipe:
             demand = max(r["samples_per_s"] for r in train if r["size"] == size)
             out["pipeline_over_train_demand"][size] = {
                 k: pipe[k]["samples_per_s"] / demand for k in ("png", "cached")}
             out["pipeline_over_train_demand"][size]["train_demand_samples_per_s"] = demand
+    # Without native bfloat16 the ratio measures TensorFlow's emulation, not the hardware:
+    # recorded, but no target applies to it.
+    out["bf16_ratio_applicable"] = bool(report.get("machine", {}).get("native_bf16", True))
     return out
 
 
