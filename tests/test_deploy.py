@@ -44,7 +44,6 @@ def deploy_run(tmp_path_factory) -> Path:
     h, w = cfg.data.height, cfg.data.width
     set_precision(cfg.train.precision)
     model = build_model(cfg.model, h, w, seed=cfg.train.seed)
-    model.build_variables()
     ema = tf.Variable([0.58 * w, 1.92 * h, 0.49 * w, 0.46 * h], name="intrinsics_ema")
     tf.train.Checkpoint(model=model, intrinsics_ema=ema).save(str(run / "checkpoints" / "ckpt"))
     return run

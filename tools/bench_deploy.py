@@ -84,7 +84,6 @@ def bench_deploy(cfg, out_dir, repeats: int = 10) -> dict:
     h, w = cfg.data.height, cfg.data.width
     set_precision("float32")   # the exports are float32 graphs; quantisation is the variant
     model = build_model(cfg.model, h, w, seed=0)
-    model.build_variables()
     consts = (0.54, [0.58 * w, 1.92 * h, 0.5 * w, 0.5 * h], h, w)
     dirs = {"saved_model": out_dir / "saved_model", "onnx": out_dir / "onnx"}
     export_model(model, dirs["saved_model"], *consts, fmt="saved_model")
