@@ -5,7 +5,8 @@
 
 :func:`bench_deploy` exports one model (untrained weights: speed does not depend on them) as
 a SavedModel, LiteRT fp32 / fp16 / int8 (dynamic range) and ONNX, then times one uint8 frame
-of the training size through each ``depth`` graph: the SavedModel's ``depth_uint8``
+of the training size through each ``depth`` graph, in turn within every repeat (so load
+from other jobs hits all variants alike): the SavedModel's ``depth_uint8``
 signature (TensorFlow, its default threads), LiteRT with XNNPACK on 2 threads and ONNX
 Runtime's CPU provider on 2 threads. It also reports each export's agreement with the
 SavedModel (median relative depth difference; largest translation, rotation and fx
@@ -26,14 +27,19 @@ THREADS = 2
 VARIANTS = ("saved_model", "litert_fp32", "litert_fp16", "litert_int8", "onnx")
 
 
-def _times_ms(fn, repeats: int, warmup: int = 2) -> list[float]:
-    for _ in range(warmup):
-        fn()
-    times = []
+def _interleaved_times_ms(runners: dict, repeats: int, warmup: int = 2) -> dict:
+    """``{name: [ms per call]}``, the runners called in turn in every repeat: on a shared
+    machine a burst of load then slows all of them alike instead of whichever was being
+    timed (timed one after the other, two runs gave int8/SavedModel ratios of 6.5x and 1.2x)."""
+    for fn in runners.values():
+        for _ in range(warmup):
+            fn()
+    times = {name: [] for name in runners}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(1e3 * (time.perf_counter() - t0))
+        for name, fn in runners.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(1e3 * (time.perf_counter() - t0))
     return times
 
 
@@ -114,10 +120,10 @@ def bench_deploy(cfg, out_dir, repeats: int = 10) -> dict:
     report = {"height": h, "width": w, "repeats": repeats, "threads": THREADS,
               "depth_ms": {}, "depth_ms_min": {}, "depth_bytes": {}, "total_bytes": {},
               "median_rel_diff_vs_saved_model": {}, "motion_diff_vs_saved_model": {}}
+    times = _interleaved_times_ms({name: runners[name] for name in VARIANTS}, repeats)
     for name in VARIANTS:
-        times = _times_ms(runners[name], repeats)
-        report["depth_ms"][name] = statistics.median(times)
-        report["depth_ms_min"][name] = min(times)
+        report["depth_ms"][name] = statistics.median(times[name])
+        report["depth_ms_min"][name] = min(times[name])
         depth = runners[name]()
         report["median_rel_diff_vs_saved_model"][name] = float(np.median(np.abs(depth / ref - 1)))
         m = motions[name]
