@@ -214,6 +214,7 @@ def test_group_beta_1_gets_its_own_optimiser_and_unknown_groups_are_rejected():
         training.make_optimizers(model, bad.train)
 
 
+@pytest.mark.slow   # XLA's compile alone is ~30 s here
 def test_xla_compiled_step_matches_the_graph_step(synthetic_root):
     """The whole step (network, loss, gradients, gated update) compiles with XLA: the
     network has no argmax ops left."""
