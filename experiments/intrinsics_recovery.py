@@ -19,7 +19,6 @@ Nothing here was tuned on these cameras: the recipe was chosen on the demo's dat
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path

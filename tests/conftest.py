@@ -159,3 +159,14 @@ def make_fake_raw_root(tmp_path) -> Callable[..., FakeRawRoot]:
 def fake_raw_root(make_fake_raw_root) -> FakeRawRoot:
     """One date, one drive of 5 frames, 48x16 random-texture PNGs."""
     return make_fake_raw_root()
+
+
+@pytest.fixture
+def bfloat16_policy():
+    """Keras' global policy mixed_bfloat16 for one test, float32 again afterwards."""
+    import keras
+    keras.mixed_precision.set_global_policy("mixed_bfloat16")
+    try:
+        yield
+    finally:
+        keras.mixed_precision.set_global_policy("float32")

@@ -4,7 +4,6 @@ loss; old checkpoints load; the summaries list every layer; the paper-size count
 from __future__ import annotations
 
 import dataclasses
-import io
 
 import keras
 import numpy as np
@@ -94,15 +93,6 @@ def test_outputs_equal_the_old_implementation(pair):
     ma, mb = old.motion(x[:, 0], x[:, 2]), new.motion(x[:, 0], x[:, 2])
     for key in ma:
         np.testing.assert_allclose(mb[key].numpy(), ma[key].numpy(), rtol=1e-5, atol=1e-7)
-
-
-@pytest.fixture
-def bfloat16_policy():
-    keras.mixed_precision.set_global_policy("mixed_bfloat16")
-    try:
-        yield
-    finally:
-        keras.mixed_precision.set_global_policy("float32")
 
 
 @pytest.mark.parametrize("name", ["combined_code_flatten", "separate"])

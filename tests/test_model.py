@@ -1,7 +1,6 @@
 """The combined and separate networks: contract, validation, parameters, init, gradients."""
 import dataclasses
 
-import keras
 import numpy as np
 import pytest
 import tensorflow as tf
@@ -326,15 +325,6 @@ def test_checkpoint_restores_every_variable(models, tmp_path):
     for a, b in zip(src.variables, dst.variables):
         np.testing.assert_array_equal(a.numpy(), b.numpy(), err_msg=a.path)
     assert any(name.startswith("model/encoder/block1_conv_s2/") for name in stored)
-
-
-@pytest.fixture
-def bfloat16_policy():
-    keras.mixed_precision.set_global_policy("mixed_bfloat16")
-    try:
-        yield
-    finally:
-        keras.mixed_precision.set_global_policy("float32")
 
 
 @pytest.mark.parametrize("arch", ["combined", "separate"])
