@@ -130,13 +130,8 @@ def main(argv=None):
 def _machine() -> str:
     import os
     import platform
-    cpu = "?"
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in
-                   Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return f"{cpu}, {os.cpu_count()} cores, {platform.python_version()}"
+    from st_monodepth.runtime import cpu_model
+    return f"{cpu_model()}, {os.cpu_count()} cores, {platform.python_version()}"
 
 
 if __name__ == "__main__":

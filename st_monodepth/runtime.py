@@ -22,16 +22,26 @@ REPORTED_CPU_FLAGS = ("avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "a
                       "amx_bf16", "amx_int8")
 
 
-def cpu_flags(cpuinfo: str | os.PathLike = "/proc/cpuinfo") -> set[str]:
-    """The CPU feature flags the kernel reports (empty where there is no /proc/cpuinfo)."""
+def _cpuinfo_field(names: tuple[str, ...], cpuinfo: str | os.PathLike) -> str | None:
+    """The value of the first ``/proc/cpuinfo`` line starting with one of ``names``."""
     try:
         text = Path(cpuinfo).read_text()
     except OSError:
-        return set()
+        return None
     for line in text.splitlines():
-        if line.startswith(("flags", "Features")):
-            return set(line.split(":", 1)[1].split())
-    return set()
+        if line.startswith(names):
+            return line.split(":", 1)[1].strip()
+    return None
+
+
+def cpu_flags(cpuinfo: str | os.PathLike = "/proc/cpuinfo") -> set[str]:
+    """The CPU feature flags the kernel reports (empty where there is no /proc/cpuinfo)."""
+    return set((_cpuinfo_field(("flags", "Features"), cpuinfo) or "").split())
+
+
+def cpu_model(cpuinfo: str | os.PathLike = "/proc/cpuinfo") -> str:
+    """The CPU's model name, ``"?"`` where the kernel does not say."""
+    return _cpuinfo_field(("model name",), cpuinfo) or "?"
 
 
 def native_bf16(flags: set[str] | None = None) -> tuple[bool, str]:

@@ -10,6 +10,8 @@ def test_cpu_flags_are_read_from_cpuinfo(tmp_path):
     info.write_text("processor\t: 0\nmodel name\t: Some CPU\nflags\t\t: fpu avx2 fma avx512f\n")
     assert runtime.cpu_flags(info) == {"fpu", "avx2", "fma", "avx512f"}
     assert runtime.cpu_flags(tmp_path / "missing") == set()
+    assert runtime.cpu_model(info) == "Some CPU"
+    assert runtime.cpu_model(tmp_path / "missing") == "?"
 
 
 @pytest.mark.parametrize("flags, expected", [

@@ -344,21 +344,14 @@ def summarise(report: dict) -> dict:
 
 def machine_info() -> dict:
     import tensorflow as tf
-    from st_monodepth.runtime import REPORTED_CPU_FLAGS, cpu_flags, native_bf16
+    from st_monodepth.runtime import REPORTED_CPU_FLAGS, cpu_flags, cpu_model, native_bf16
     flags = cpu_flags()
     bf16, reason = native_bf16(flags)
     info = {"cpu_count": os.cpu_count(), "python": platform.python_version(),
             "tensorflow": tf.__version__, "platform": platform.platform(),
             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "cpu_flags": [f for f in REPORTED_CPU_FLAGS if f in flags],
-            "native_bf16": bf16, "native_bf16_reason": reason}
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                info["cpu"] = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+            "native_bf16": bf16, "native_bf16_reason": reason, "cpu": cpu_model()}
     return info
 
 
