@@ -437,11 +437,10 @@ def code_version() -> str:
 
 def latest_checkpoint_step(run_dir: Path) -> int:
     """Step of the newest checkpoint in ``RUN/checkpoints`` (0 if none)."""
-    import tensorflow as tf
-    path = tf.train.latest_checkpoint(str(Path(run_dir) / "checkpoints"))
-    if path is None:
-        return 0
-    return int(path.rsplit("-", 1)[-1])
+    from st_monodepth.checkpoints import checkpoint_prefixes
+    from st_monodepth.rundir import RunDir
+    prefixes = checkpoint_prefixes(RunDir(run_dir).checkpoints)
+    return int(prefixes[-1].rsplit("-", 1)[-1]) if prefixes else 0
 
 
 def run_hash(cfg, data: Data, split: Path | None = None, extra: str = "") -> str:
@@ -470,9 +469,10 @@ def train_or_reuse(run_dir: str | os.PathLike, cfg, data_root, split, val_split=
     included); "same data" compares the data root, split file contents and ``fingerprint``
     recorded in ``RUN/experiment.json`` when the run was started here.
     """
-    from st_monodepth.config import Config
+    from st_monodepth.rundir import RunDir
     from st_monodepth.training import train_on_kitti_root
-    run_dir = Path(run_dir)
+    run = RunDir(run_dir)
+    run_dir = run.path
     for what, path in (("training split", split), ("validation split", val_split)):
         if path is not None and not Path(path).is_file():
             raise FileNotFoundError(f"{what} {path} does not exist")
@@ -483,8 +483,8 @@ def train_or_reuse(run_dir: str | os.PathLike, cfg, data_root, split, val_split=
              "fingerprint": fingerprint, "code_version": code_version()}
     resume = False
     note = ""
-    if (run_dir / "config.yaml").exists():
-        have = Config.load(run_dir / "config.yaml")
+    if run.is_run():
+        have = run.load_config()
         if have.to_dict() != cfg.to_dict():
             diff = _config_diff(have.to_dict(), cfg.to_dict())
             raise FileExistsError(f"{run_dir} holds a run of another config ({diff}); "
@@ -509,8 +509,8 @@ def train_or_reuse(run_dir: str | os.PathLike, cfg, data_root, split, val_split=
         resume = step > 0
         if log and resume:
             log(f"resuming {run_dir} from step {step} of {cfg.train.steps}")
-    elif (run_dir / "checkpoints").exists() and latest_checkpoint_step(run_dir) > 0:
-        raise FileExistsError(f"{run_dir} has checkpoints but no config.yaml; remove it")
+    elif latest_checkpoint_step(run_dir) > 0:
+        raise FileExistsError(f"{run_dir} has checkpoints but no {run.config.name}; remove it")
     run_dir.mkdir(parents=True, exist_ok=True)
     if resume and (run_dir / _STAMP).exists():
         # Keep the record of the code that started the run; note the one that finishes it.
@@ -528,7 +528,7 @@ def train_or_reuse(run_dir: str | os.PathLike, cfg, data_root, split, val_split=
                                 "rerun to resume")
     if result.stopped != "completed":
         raise RuntimeError(f"training of {run_dir} stopped: {result.stopped}")
-    return TrainedRun(run_dir, Config.load(run_dir / "config.yaml"), result.step, reused=False,
+    return TrainedRun(run_dir, run.load_config(), result.step, reused=False,
                       resumed=resume, seconds=result.seconds)
 
 
@@ -544,14 +544,13 @@ def _config_diff(a: dict, b: dict) -> str:
 
 def existing_run(path: Path) -> TrainedRun:
     """A user-given ``--run``: must have a config and a checkpoint."""
-    from st_monodepth.config import Config
-    path = Path(path)
-    if not (path / "config.yaml").exists():
-        raise FileNotFoundError(f"--run {path} is not a training run (no config.yaml)")
-    step = latest_checkpoint_step(path)
+    from st_monodepth.rundir import RunDir
+    run = RunDir(path)
+    cfg = run.load_config()
+    step = latest_checkpoint_step(run.path)
     if step == 0:
         raise FileNotFoundError(f"--run {path} has no checkpoint")
-    return TrainedRun(path, Config.load(path / "config.yaml"), step, reused=True)
+    return TrainedRun(run.path, cfg, step, reused=True)
 
 
 def main_run(args, cfg, data: Data, tag: str = "combined",

@@ -160,8 +160,8 @@ def first_step_staying_within(records, name: str, tolerance: float = 0.03):
 
 
 def _convergence(run_dir: Path) -> dict:
-    from st_monodepth.training import read_jsonl
-    records = read_jsonl(run_dir / "metrics.jsonl")
+    from st_monodepth.rundir import RunDir, read_jsonl
+    records = read_jsonl(RunDir(run_dir).metrics)
     out = {}
     for name in ("fx", "x0"):
         step, t = first_step_staying_within(records, name)

@@ -54,9 +54,8 @@ def main(argv=None):
     pairs = kitti.RawDataset(root / "raw", kitti.read_split(root / "splits" / "test_files.txt"),
                              src_offsets=(-1,)).samples[:args.pairs]
     import cv2
-    cfg_path = Path(args.run) / "config.yaml"
-    from st_monodepth.config import Config
-    cfg = Config.load(cfg_path)
+    from st_monodepth.rundir import RunDir
+    cfg = RunDir(args.run).load_config()
     size = (cfg.data.width, cfg.data.height)
     # Every format gets the same frames at the training size, resized once here: the
     # comparison is then of the networks, not of the formats' own resizing.

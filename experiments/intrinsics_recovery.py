@@ -65,7 +65,7 @@ def run_camera(name: str, args) -> dict:
     from st_monodepth.config import Config
     from st_monodepth.data import kitti
     from st_monodepth.export import export_run, load_predictor
-    from st_monodepth.training import read_jsonl
+    from st_monodepth.rundir import RunDir, read_jsonl
     _, _, train_seed, fx_range = CAMERAS[name]
     root = camera_dataset(name, Path(args.data_root))
     cfg = Config.load("cpu").override(
@@ -78,7 +78,7 @@ def run_camera(name: str, args) -> dict:
     predictor, meta = load_predictor(model=run_dir / "model")
     test = kitti.read_split(root / "splits" / "test_files.txt")
     intr = _common.intrinsics_on_test_drives(root, predictor, meta, test)["mean"]
-    records = read_jsonl(run_dir / "run" / "metrics.jsonl")
+    records = read_jsonl(RunDir(run_dir / "run").metrics)
     # The training loop's own clock (a reused run reports the time it took when it ran).
     return {"camera": name, "dataset": str(root), "train_seed": train_seed, "steps": run.steps,
             "train_s": records[-1]["time_s"], "reused": run.reused,

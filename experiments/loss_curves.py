@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import math
 import sys
 from pathlib import Path
@@ -137,7 +136,8 @@ def main(argv=None):
     from st_monodepth import evaluation
     from st_monodepth.data import kitti
     from st_monodepth.model import count_parameters
-    from st_monodepth.training import load_trained_model, read_jsonl
+    from st_monodepth.rundir import RunDir, read_jsonl
+    from st_monodepth.training import load_trained_model
 
     n_train = len(kitti.RawDataset(data.raw_root, kitti.read_split(data.train_split),
                                    base.data.src_offsets,
@@ -161,10 +161,10 @@ def main(argv=None):
                                                  data.train_split), cfg, data.raw_root,
                                    data.train_split, None, data.fingerprint,
                                    progress=not args.no_progress)
-            info = json.loads((run.run_dir / "data_info.json").read_text())
-            spe = int(info["steps_per_epoch"])
+            folder = RunDir(run.run_dir)
+            spe = int(folder.read_data_info()["steps_per_epoch"])
             trained[arch].append(run)
-            stats[arch].append(epoch_stats(read_jsonl(run.run_dir / "metrics.jsonl"), spe))
+            stats[arch].append(epoch_stats(read_jsonl(folder.metrics), spe))
 
     n_ep = min(len(s["loss"]) for a in ARCHS for s in stats[a])
     curves, timing, params = {}, {}, {}

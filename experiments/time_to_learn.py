@@ -38,10 +38,11 @@ def parse_args(argv=None):
 
 
 def curves(run_dir: Path) -> dict:
-    from st_monodepth.training import read_jsonl
-    records = [r for r in read_jsonl(run_dir / "metrics.jsonl") if "fx_gt" in r]
+    from st_monodepth.rundir import RunDir, read_jsonl
+    metrics = RunDir(run_dir).metrics
+    records = [r for r in read_jsonl(metrics) if "fx_gt" in r]
     if not records:
-        raise ValueError(f"{run_dir / 'metrics.jsonl'} has no logged intrinsics")
+        raise ValueError(f"{metrics} has no logged intrinsics")
     out = {"step": [r["step"] for r in records], "minutes": [r["time_s"] / 60 for r in records]}
     for n in NAMES:
         gt = [r[f"{n}_gt"] for r in records]

@@ -4,8 +4,10 @@ from __future__ import annotations
 import os
 import sys
 
+from .errors import STError
+
 # Errors a user can fix from the message alone (a bad path, config key or value).
-USER_ERRORS = (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, KeyError,
+USER_ERRORS = (STError, ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, KeyError,
                RuntimeError)
 
 

@@ -11,9 +11,11 @@ import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, get_args, get_origin, get_type_hints
+from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 import yaml
+
+from .errors import STError
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "experiments" / "configs"
 
@@ -122,7 +124,9 @@ class TrainConfig:
     val_batches: int = 8
     checkpoint_every: int = 1000
     keep_checkpoints: int = 3
-    on_nonfinite: str = "stop"        # "stop" (keep last good checkpoint) or "skip" the batch
+    # "stop" (keep the last good checkpoint) or "skip" the batch; anything else is refused at
+    # load, since a misspelt value must not silently mean "stop".
+    on_nonfinite: Literal["stop", "skip"] = "stop"
     strategy: str = "default"         # "default", "mirrored" or "multiworker"
     jit_compile: bool = False         # compile the train step with XLA
 
@@ -150,10 +154,8 @@ class Config:
 
     def save(self, path: str | os.PathLike) -> None:
         """Write atomically so a crash never leaves half a config in a run folder."""
-        path = Path(path)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(self.to_yaml())
-        os.replace(tmp, path)
+        from .rundir import atomic_write_text
+        atomic_write_text(path, self.to_yaml())
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "Config":
@@ -201,7 +203,7 @@ class Config:
         return self
 
 
-class ConfigError(ValueError):
+class ConfigError(STError, ValueError):
     """A configuration file or override that does not fit the schema."""
 
 
@@ -228,6 +230,10 @@ def _set_field(section: Any, section_name: str, key: str, value: Any) -> None:
 def _coerce(tp: Any, value: Any, where: str) -> Any:
     origin = get_origin(tp)
     try:
+        if origin is Literal:
+            if value not in get_args(tp):
+                raise ConfigError(f"{where}: must be one of {list(get_args(tp))}, got {value!r}")
+            return value
         if origin is tuple:
             args = get_args(tp)
             if not isinstance(value, (list, tuple)):

@@ -35,11 +35,13 @@ import numpy as np
 import tensorflow as tf
 
 from . import geometry
+from .errors import STError
+from .rundir import RunDir, staged_dir
 
 POSE_CONVENTION = "T_t_prime_to_t maps points from camera t' to camera t (metres)"
 
 
-class ExportError(RuntimeError):
+class ExportError(STError, RuntimeError):
     """A part of the network cannot be expressed in the requested format (names the op)."""
 
 
@@ -196,21 +198,43 @@ def export_model(model, out_dir: str | os.PathLike, baseline_m: float, intrinsic
     ``motion.tflite`` and the ``st_monodepth.json`` sidecar (``export_litert.py``).
     ``onnx``: ``depth.onnx`` and ``motion.onnx`` with the constants in ``metadata_props``
     (``export_onnx.py``). ``quantize`` (``none``, ``fp16``, ``int8``) is for LiteRT only.
+    The files are written into a staging folder that replaces ``out_dir`` only when
+    complete, so a killed or failed export (disk full: :class:`DiskFullError`) leaves the
+    previous export, if any, as it was. Non-finite weights or constants are refused.
     """
     if fmt not in FORMATS:
         raise ValueError(f"unknown export format {fmt!r}; formats are {list(FORMATS)}")
     if quantize != "none" and fmt != "litert":
         raise ValueError(f"--quantize {quantize} applies to the litert format only, not {fmt}")
-    if fmt == "saved_model":
-        return export_saved_model(model, out_dir, baseline_m, intrinsics_train, train_height,
-                                  train_width, metadata)
-    module = DepthMotionModule(model, baseline_m, intrinsics_train, train_height, train_width)
-    meta = {**module.metadata(), **(metadata or {})}
-    if fmt == "litert":
-        from .export_litert import export_litert
-        return export_litert(module, out_dir, quantize, meta)
-    from .export_onnx import export_onnx
-    return export_onnx(module, out_dir, meta)
+    bad = [w.path for w in model.weights if not np.all(np.isfinite(w.numpy()))]
+    if bad or not np.all(np.isfinite(intrinsics_train)) or not np.isfinite(baseline_m):
+        what = ", ".join(bad[:3]) or "the intrinsics or baseline"
+        raise ExportError(f"refusing to export non-finite values ({what}) to {out_dir}")
+    out_dir = Path(out_dir)
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not _is_export(out_dir):
+        raise ExportError(f"{out_dir} exists and holds something other than an export; an "
+                          "export replaces its folder as a whole, so choose another --out")
+    with staged_dir(out_dir, f"{fmt} export") as stage:
+        if fmt == "saved_model":
+            export_saved_model(model, stage, baseline_m, intrinsics_train, train_height,
+                               train_width, metadata)
+        else:
+            module = DepthMotionModule(model, baseline_m, intrinsics_train, train_height,
+                                       train_width)
+            meta = {**module.metadata(), **(metadata or {})}
+            if fmt == "litert":
+                from .export_litert import export_litert
+                export_litert(module, stage, quantize, meta)
+            else:
+                from .export_onnx import export_onnx
+                export_onnx(module, stage, meta)
+    return out_dir
+
+
+def _is_export(folder: Path) -> bool:
+    """A folder a previous export wrote (and a new one may therefore replace)."""
+    return any((folder / name).exists() for name in ("st_monodepth.json", "saved_model.pb",
+                                                     "depth.onnx", "depth.tflite"))
 
 
 def export_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike,
@@ -224,12 +248,8 @@ def export_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike,
     from .training import load_trained_model
     run_dir = Path(run_dir)
     model, cfg, intr = load_trained_model(run_dir)
-    info_path = run_dir / "data_info.json"
-    info = json.loads(info_path.read_text()) if info_path.exists() else {}
     if baseline_m is None:
-        if "baseline_m" not in info:
-            raise ValueError(f"{info_path} has no baseline_m; pass the stereo baseline explicitly")
-        baseline_m = float(info["baseline_m"])
+        baseline_m = RunDir(run_dir).baseline_m()
     if not np.all(np.isfinite(intr)) or intr[0] <= 0:
         raise ValueError(f"run {run_dir} has no valid learned intrinsics ({intr}); was it trained?")
     return export_model(model, out_dir, baseline_m, intr, cfg.data.height, cfg.data.width,
@@ -249,10 +269,7 @@ def load_predictor(run: str | os.PathLike | None = None, model: str | os.PathLik
     if run is not None:
         from .training import load_trained_model
         net, cfg, intr = load_trained_model(run)
-        info_path = Path(run) / "data_info.json"
-        if not info_path.exists():
-            raise FileNotFoundError(f"{info_path} is missing; cannot know the training baseline")
-        baseline = float(json.loads(info_path.read_text())["baseline_m"])
+        baseline = RunDir(run).baseline_m()
         module = DepthMotionModule(net, baseline, intr, cfg.data.height, cfg.data.width)
         meta = {"baseline_m": baseline, "intrinsics_train": [float(v) for v in intr],
                 "train_height": cfg.data.height, "train_width": cfg.data.width,

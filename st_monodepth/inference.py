@@ -18,14 +18,12 @@ import cv2
 import numpy as np
 
 from . import evaluation
+from .errors import InputError
 from .predictors import ModelError, open_model
+from .rundir import atomic_write_text, staged_file
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm")
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".mpg", ".mpeg", ".m4v")
-
-
-class InputError(ValueError):
-    """The input is not a readable video or image folder."""
 
 
 @dataclass
@@ -73,20 +71,35 @@ class FrameSource:
             return
         cap = cv2.VideoCapture(str(self.path))
         try:
+            i = 0
             while True:
                 ok, img = cap.read()
                 if not ok:
+                    # The container's frame count tells an undecodable frame from the end.
+                    if 0 < i < self.count - 1:
+                        raise InputError(f"{self.path}: frame {i} of {self.count} cannot be "
+                                         f"decoded; the outputs of frames 0-{i - 1} are written")
                     break
+                i += 1
                 yield cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
         finally:
             cap.release()
 
 
+def write_image(path: Path, image: np.ndarray) -> None:
+    """Encode in memory, then write through a rename: a failed or killed run leaves whole
+    files only (OpenCV's imwrite would leave a truncated one behind)."""
+    ok, blob = cv2.imencode(path.suffix, image)
+    if not ok:
+        raise OSError(f"could not encode {path}")
+    with staged_file(path) as tmp:
+        tmp.write_bytes(blob.tobytes())
+
+
 def save_depth_png(path: Path, depth_m: np.ndarray) -> None:
     """KITTI convention: uint16 PNG of metres x 256, 0 = no value."""
     d = np.clip(np.nan_to_num(depth_m, nan=0.0, posinf=0.0) * 256.0, 0, 65535).astype(np.uint16)
-    if not cv2.imwrite(str(path), d):
-        raise OSError(f"could not write {path}")
+    write_image(path, d)
 
 
 def colorize_disparity(disp: np.ndarray) -> np.ndarray:
@@ -109,7 +122,8 @@ def plot_trajectory(path: Path, poses: np.ndarray, title: str = "") -> None:
     ax.set_title(title or "estimated trajectory (camera 1 frame)")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with staged_file(path) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
 
 
@@ -141,7 +155,7 @@ def run_inference(model_dir: str | os.PathLike, input_path: str | os.PathLike,
         d = model.depth(frame)
         save_depth_png(out / "depth" / f"{i:06d}.png", d["depth"])
         prev_rgb = colorize_disparity(d["disparity"])
-        cv2.imwrite(str(out / "preview" / f"{i:06d}.jpg"),
+        write_image(out / "preview" / f"{i:06d}.jpg",
                     cv2.cvtColor(np.concatenate([frame, prev_rgb], axis=0), cv2.COLOR_RGB2BGR))
         if prev is not None and model.has_motion:
             m = model.motion(frame, prev)
@@ -167,8 +181,10 @@ def run_inference(model_dir: str | os.PathLike, input_path: str | os.PathLike,
             "intrinsics_per_pair": []})
     else:
         poses = evaluation.chain_relative_poses(np.stack(rel))
-        evaluation.write_kitti_poses(out / "trajectory_kitti.txt", poses)
-        evaluation.write_tum_trajectory(out / "trajectory_tum.txt", poses, np.arange(n) / src.fps)
+        with staged_file(out / "trajectory_kitti.txt") as tmp:
+            evaluation.write_kitti_poses(tmp, poses)
+        with staged_file(out / "trajectory_tum.txt") as tmp:
+            evaluation.write_tum_trajectory(tmp, poses, np.arange(n) / src.fps)
         plot_trajectory(out / "trajectory.png", poses)
         mean = np.mean(intrinsics, axis=0).tolist()
         summary.update({
@@ -177,5 +193,5 @@ def run_inference(model_dir: str | os.PathLike, input_path: str | os.PathLike,
             "intrinsics_per_pair": [dict(zip(("fx", "fy", "x0", "y0"), k)) for k in intrinsics],
             "trajectory": {"kitti": "trajectory_kitti.txt", "tum": "trajectory_tum.txt",
                            "convention": "camera-to-world poses, world = first camera"}})
-    (out / "intrinsics.json").write_text(json.dumps(summary, indent=2))
+    atomic_write_text(out / "intrinsics.json", json.dumps(summary, indent=2))
     return summary

@@ -25,12 +25,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .errors import InputError, STError
+
 SIDECAR = "st_monodepth.json"
 LITERT_FILES = {"depth": "depth.tflite", "motion": "motion.tflite"}
 ONNX_FILES = {"depth": "depth.onnx", "motion": "motion.onnx"}
 
 
-class ModelError(ValueError):
+class ModelError(STError, ValueError):
     """The path is not an exported model this module can open."""
 
 
@@ -51,7 +53,9 @@ def _resize(img: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
 def _check_frame(frame: np.ndarray) -> np.ndarray:
     frame = np.asarray(frame)
     if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
-        raise ValueError(f"a frame must be RGB uint8 [H, W, 3], got {frame.dtype} {frame.shape}")
+        raise InputError(f"a frame must be RGB uint8 [H, W, 3], got {frame.dtype} {frame.shape}")
+    if frame.shape[0] == 0 or frame.shape[1] == 0:
+        raise InputError(f"a frame must have at least one pixel, got {frame.shape}")
     return frame
 
 

@@ -30,6 +30,9 @@ import keras
 
 from .config import Config, TrainConfig
 from . import losses as losses_lib
+from .checkpoints import has_checkpoint_files, restore_newest_good
+from .errors import DiskFullError, STError, is_disk_full
+from .rundir import RunDir, append_jsonl, atomic_write_text, read_jsonl
 from .runtime import make_strategy, set_precision  # noqa: F401  (re-exported)
 
 PARAMETER_GROUPS = ("encoder", "decoder", "pose_cnn", "motion_code", "translation", "rotation",
@@ -37,8 +40,9 @@ PARAMETER_GROUPS = ("encoder", "decoder", "pose_cnn", "motion_code", "translatio
 INTRINSICS_NAMES = ("fx", "fy", "x0", "y0")
 
 
-class NonFiniteLossError(RuntimeError):
-    """Raised when a step produces a non-finite loss or gradient and on_nonfinite='stop'."""
+class NonFiniteLossError(STError, RuntimeError):
+    """Raised when a step produces a non-finite loss or gradient and on_nonfinite='stop', or
+    when weights about to be checkpointed are not finite."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -242,6 +246,11 @@ class TrainStep:
         return fn.get_concrete_function(batch, tf.constant(temporal_weight, tf.float32))
 
 
+def _all_finite(v) -> bool:
+    value = np.asarray(v.numpy())
+    return not np.issubdtype(value.dtype, np.floating) or bool(np.all(np.isfinite(value)))
+
+
 def make_eval_step(model, cfg: Config):
     """Loss terms and mean predicted intrinsics on a batch, in inference mode."""
     @tf.function(jit_compile=False, reduce_retracing=True)
@@ -256,25 +265,12 @@ def make_eval_step(model, cfg: Config):
 # --------------------------------------------------------------------------------------------
 # Run folder helpers
 # --------------------------------------------------------------------------------------------
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def read_jsonl(path: str | os.PathLike) -> list[dict]:
-    path = Path(path)
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-
-
 def _truncate_jsonl(path: Path, last_step: int) -> None:
     """On resume, drop records logged after the checkpoint we restart from, so the log has
     neither a gap nor a repeat."""
     if path.exists():
         kept = [r for r in read_jsonl(path) if r.get("step", -1) <= last_step]
-        _atomic_write(path, "".join(json.dumps(r) + "\n" for r in kept))
+        atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in kept))
 
 
 class Progress:
@@ -337,8 +333,8 @@ class Trainer:
                  model_builder: Callable | None = None):
         from .model import build_model
         self.cfg = cfg
-        self.run_dir = Path(run_dir)
-        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.run = RunDir(run_dir).create()
+        self.run_dir = self.run.path
         self.make_train_data, self.make_val_data = make_train_data, make_val_data
         self.precision = set_precision(cfg.train.precision)   # "auto" resolved
         self.strategy = strategy or make_strategy(cfg.train.strategy)
@@ -360,28 +356,55 @@ class Trainer:
         for i, (opt, _) in enumerate(self.optimizers):
             ckpt_objects[f"optimizer_{i}"] = opt
         self.checkpoint = tf.train.Checkpoint(**ckpt_objects)
-        self.manager = tf.train.CheckpointManager(self.checkpoint, self.run_dir / "checkpoints",
+        self.manager = tf.train.CheckpointManager(self.checkpoint, self.run.checkpoints,
                                                   max_to_keep=cfg.train.keep_checkpoints)
         self.train_step = TrainStep(self.model, self.optimizers, cfg, self.strategy)
         self.eval_step = make_eval_step(self.model, cfg)
-        self.metrics_path = self.run_dir / "metrics.jsonl"
-        self.val_path = self.run_dir / "val_metrics.jsonl"
+        self.metrics_path = self.run.metrics
+        self.val_path = self.run.val_metrics
         self._stop_signal: int | None = None
 
     # -- checkpoints ---------------------------------------------------------------------------
     def restore(self) -> int:
-        """Restore the latest checkpoint (if any); returns the step it holds."""
-        latest = self.manager.latest_checkpoint
-        if latest is None:
+        """Restore the newest checkpoint that loads (damaged ones are reported and skipped);
+        returns the step it holds, 0 for a folder without checkpoints."""
+        restored = restore_newest_good(self.checkpoint, self.run.checkpoints,
+                                       report=lambda m: print(m, file=sys.stderr))
+        if restored is None:
             return 0
-        self.checkpoint.restore(latest).assert_existing_objects_matched()
         step = int(self.step_var.numpy())
         _truncate_jsonl(self.metrics_path, step)
         _truncate_jsonl(self.val_path, step)
         return step
 
     def save(self) -> str:
-        return self.manager.save(checkpoint_number=int(self.step_var.numpy()))
+        """Checkpoint the current state. Refuses non-finite weights (a NaN must never reach
+        a checkpoint); a full disk raises :class:`DiskFullError` and leaves the previous
+        checkpoints as they were (the manager deletes old ones only after a complete save)."""
+        step = int(self.step_var.numpy())
+        bad = [v.path for v in self.checkpoint_variables() if not _all_finite(v)]
+        if bad:
+            raise NonFiniteLossError(
+                f"step {step}: non-finite values in {', '.join(bad[:3])}"
+                f"{' ...' if len(bad) > 3 else ''}; checkpoint not written. Last good "
+                f"checkpoint: {self.manager.latest_checkpoint}")
+        try:
+            return self.manager.save(checkpoint_number=step)
+        except (tf.errors.OpError, OSError) as e:
+            if not is_disk_full(e):
+                raise
+            raise DiskFullError(
+                28, f"disk full while writing the step-{step} checkpoint in "
+                    f"{self.run.checkpoints}; the previous checkpoint "
+                    f"{self.manager.latest_checkpoint} is still valid: free space and "
+                    "--resume") from None
+
+    def checkpoint_variables(self) -> list[tf.Variable]:
+        """The model's weights, the optimisers' slots and the intrinsics running mean."""
+        out = list(self.model.weights) + [self.intrinsics_ema]
+        for opt, _ in self.optimizers:
+            out.extend(opt.variables)
+        return out
 
     # -- the loop ------------------------------------------------------------------------------
     def _on_signal(self, signum, frame):
@@ -398,14 +421,14 @@ class Trainer:
         cfg = self.cfg
         total = int(steps if steps is not None else cfg.train.steps)
         start = self.restore() if resume else 0
-        if not resume and self.manager.latest_checkpoint is not None:
+        if not resume and has_checkpoint_files(self.run.checkpoints):
             raise FileExistsError(f"{self.run_dir} already holds checkpoints; pass --resume to "
                                   "continue that run or choose another --out")
         if not resume:
             for p in (self.metrics_path, self.val_path):
                 p.unlink(missing_ok=True)
-        cfg.save(self.run_dir / "config.yaml")
-        writer = tf.summary.create_file_writer(str(self.run_dir / "tensorboard"))
+        cfg.save(self.run.config)
+        writer = tf.summary.create_file_writer(str(self.run.tensorboard))
         dataset = self.make_train_data(start)
         dist = self.strategy.experimental_distribute_dataset(dataset)
         iterator = iter(dist)
@@ -423,8 +446,7 @@ class Trainer:
                 if not bool(finite.numpy()):
                     if cfg.train.on_nonfinite == "skip":
                         record = {"step": step + 1, "skipped_nonfinite": True}
-                        log_file.write(json.dumps(record) + "\n")
-                        log_file.flush()
+                        append_jsonl(log_file, record, self.metrics_path)
                         step += 1
                         self.step_var.assign(step)
                         continue
@@ -442,8 +464,7 @@ class Trainer:
                 self._update_ema(intr_np, step)
                 if step % cfg.train.log_every == 0 or step == total:
                     record = self._record(step, terms, intr_np, batch, tw, time.perf_counter() - t0)
-                    log_file.write(json.dumps(record) + "\n")
-                    log_file.flush()
+                    append_jsonl(log_file, record, self.metrics_path)
                     self._tensorboard(writer, record, step, batch)
                     if log_fn:
                         log_fn(record)
@@ -520,7 +541,7 @@ class Trainer:
         rec = {"step": step, **{k: v / n for k, v in sums.items()},
                **{n_: float(v) for n_, v in zip(INTRINSICS_NAMES, intr_sum / n)}}
         with open(self.val_path, "a") as f:
-            f.write(json.dumps(rec) + "\n")
+            append_jsonl(f, rec, self.val_path)
         if writer is not None:
             with writer.as_default(step=step):
                 for k, v in rec.items():
@@ -536,19 +557,17 @@ def load_trained_model(run_dir: str | os.PathLike, checkpoint: str | None = None
     predicted (fx, fy, x0, y0) at the working resolution.
     """
     from .model import build_model
-    run_dir = Path(run_dir)
-    cfg_path = run_dir / "config.yaml"
-    if not cfg_path.exists():
-        raise FileNotFoundError(f"{run_dir} is not a training run: {cfg_path} is missing")
-    cfg = Config.load(cfg_path)
+    run = RunDir(run_dir)
+    cfg = run.load_config()
     set_precision(cfg.train.precision)
     model = build_model(cfg.model, cfg.data.height, cfg.data.width, seed=cfg.train.seed)
     intrinsics_ema = tf.Variable(tf.zeros([4]), trainable=False, name="intrinsics_ema")
     ckpt = tf.train.Checkpoint(model=model, intrinsics_ema=intrinsics_ema)
-    path = checkpoint or tf.train.latest_checkpoint(str(run_dir / "checkpoints"))
-    if path is None:
-        raise FileNotFoundError(f"no checkpoint in {run_dir / 'checkpoints'}")
-    ckpt.restore(path).expect_partial()
+    if checkpoint is not None:
+        ckpt.restore(checkpoint).expect_partial()
+    elif restore_newest_good(ckpt, run.checkpoints, partial=True,
+                             report=lambda m: print(m, file=sys.stderr)) is None:
+        raise FileNotFoundError(f"no checkpoint in {run.checkpoints}")
     return model, cfg, intrinsics_ema.numpy()
 
 
@@ -573,8 +592,7 @@ def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | 
     if val_split:
         val_set = kitti.RawDataset(data_root, kitti.read_split(val_split), cfg.data.src_offsets,
                                    skip_unreadable=cfg.data.skip_unreadable)
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run = RunDir(run_dir).create()
     info = {"data_root": str(data_root), "split": str(split), "val_split": str(val_split or ""),
             "n_train_samples": len(train_set), "n_val_samples": len(val_set) if val_set else 0,
             "baseline_m": float(np.mean([s.baseline_m for s in train_set.samples])),
@@ -582,7 +600,7 @@ def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | 
                 [s.calib.intrinsics_at(cfg.data.width, cfg.data.height)
                  for s in train_set.samples], axis=0).tolist(),
             "steps_per_epoch": int(math.ceil(len(train_set) / cfg.train.batch_size))}
-    _atomic_write(run_dir / "data_info.json", json.dumps(info, indent=2))
+    run.write_data_info(info)
 
     def train_data(skip_batches: int):
         return pipeline.make_dataset(train_set, cfg.data, cfg.train.batch_size, training=True,
@@ -592,5 +610,5 @@ def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | 
         return pipeline.make_dataset(val_set, cfg.data, cfg.train.batch_size, training=False,
                                      seed=0, repeat=False)
 
-    trainer = Trainer(cfg, run_dir, train_data, val_data if val_set else None, strategy=strategy)
+    trainer = Trainer(cfg, run.path, train_data, val_data if val_set else None, strategy=strategy)
     return trainer.fit(resume=resume, progress=progress, log_fn=log_fn)

@@ -35,13 +35,12 @@ def parse_args(argv=None):
 
 def main(argv=None):
     args = parse_args(argv)
-    from pathlib import Path
-    from st_monodepth.config import Config
+    from st_monodepth.rundir import RunDir
     from st_monodepth.training import train_on_kitti_root
-    out = Path(args.out)
-    if args.resume and (out / "config.yaml").exists():
+    out = RunDir(args.out)
+    if args.resume and out.is_run():
         # A resumed run continues with its own resolved config; new --set values still apply.
-        cfg = Config.load(out / "config.yaml").override(args.overrides)
+        cfg = out.load_config().override(args.overrides)
     else:
         cfg = load_config(args)
     if args.arch:

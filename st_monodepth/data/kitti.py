@@ -30,6 +30,8 @@ from typing import Iterable, Sequence
 import cv2
 import numpy as np
 
+from ..errors import STError
+
 log = logging.getLogger(__name__)
 
 __all__ = [
@@ -56,7 +58,7 @@ _JPEG_EOI = b"\xff\xd9"
 # ------------------------------------------------------------------------------------------
 # Errors
 # ------------------------------------------------------------------------------------------
-class KittiDataError(Exception):
+class KittiDataError(STError):
     """Base class of every data error raised by this module."""
 
 
