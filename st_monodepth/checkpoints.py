@@ -47,36 +47,79 @@ def _problem(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {first[:300]}"
 
 
+def make_manager(checkpoint, directory: str | os.PathLike, max_to_keep: int,
+                 report: Callable[[str], None] = print):
+    """``tf.train.CheckpointManager`` over ``directory``, with its state file rebuilt from the
+    ``ckpt-N.index`` files when it is missing or unreadable (the manager itself fails on a
+    garbled one with a UnicodeDecodeError, and forgets every checkpoint without one)."""
+    import tensorflow as tf
+    directory = Path(directory)
+    state = directory / "checkpoint"
+    prefixes = checkpoint_prefixes(directory)
+    try:
+        manager = tf.train.CheckpointManager(checkpoint, str(directory), max_to_keep=max_to_keep)
+        if manager.checkpoints or not prefixes:
+            return manager
+        problem = "missing" if not state.exists() else "lists no checkpoint"
+    except Exception as e:   # noqa: BLE001 - a garbled text proto fails in many ways
+        problem = f"unreadable ({_problem(e)})"
+    report(f"warning: checkpoint state file {state} is {problem}; rebuilt from "
+           f"{', '.join(Path(p).name for p in prefixes) or 'no ckpt-N files'}")
+    state.unlink(missing_ok=True)
+    if prefixes:
+        tf.compat.v1.train.update_checkpoint_state(str(directory), prefixes[-1], prefixes)
+    return tf.train.CheckpointManager(checkpoint, str(directory), max_to_keep=max_to_keep)
+
+
+def quarantine(prefix: str) -> Path:
+    """Move a damaged checkpoint's files into ``checkpoints/damaged/`` (kept as evidence, out
+    of the way of the step that will rewrite that number)."""
+    prefix_path = Path(prefix)
+    dest = prefix_path.parent / "damaged"
+    dest.mkdir(exist_ok=True)
+    for f in prefix_path.parent.glob(prefix_path.name + ".*"):
+        os.replace(f, dest / f.name)
+    return dest
+
+
 def restore_newest_good(checkpoint, directory: str | os.PathLike, *, partial: bool = False,
-                        report: Callable[[str], None] = print) -> str | None:
+                        report: Callable[[str], None] = print,
+                        move_damaged: bool = False) -> str | None:
     """Restore the newest checkpoint of ``directory`` that loads into ``checkpoint``.
 
     ``partial``: the checkpoint may hold more objects than ``checkpoint`` (export and
     evaluation restore the model only); otherwise every object of ``checkpoint`` must be
     matched. Returns the restored prefix, None if the folder holds no checkpoint at all.
-    Each damaged checkpoint skipped on the way is ``report``-ed; if none restores, raises
-    :class:`CheckpointError` naming every file tried and its problem.
+    Each damaged checkpoint skipped on the way is ``report``-ed (and, with ``move_damaged``,
+    moved aside by :func:`quarantine`); if none restores, raises :class:`CheckpointError`
+    naming every file tried and its problem, and moves nothing.
     """
-    import tensorflow as tf
     candidates = checkpoint_prefixes(directory)
     if not candidates:
         if has_checkpoint_files(directory):
             raise CheckpointError(f"{directory} holds checkpoint files but no readable "
                                   "ckpt-N.index; refusing to start over from step 0")
         return None
-    problems = []
+    problems, damaged = [], []
     for prefix in reversed(candidates):
+        status = None
         try:
             status = checkpoint.restore(prefix)
             if partial:
                 status.expect_partial()
             else:
                 status.assert_existing_objects_matched()
-        except (tf.errors.OpError, ValueError, AssertionError, OSError) as e:
+        except Exception as e:   # noqa: BLE001 - TF's reader also raises IndexError etc.
+            if status is not None:
+                status.expect_partial()   # no second complaint when it is garbage-collected
             problems.append(f"{prefix}: {_problem(e)}")
+            damaged.append(prefix)
             continue
         for p in problems:
             report(f"warning: damaged checkpoint skipped, {p}")
+        if move_damaged:
+            for d in damaged:
+                report(f"moved {d} into {quarantine(d)}")
         if problems:
             report(f"resuming from the previous good checkpoint {prefix}")
         return prefix

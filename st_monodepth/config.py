@@ -159,6 +159,8 @@ class Config:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "Config":
+        if d is not None and not isinstance(d, dict):
+            raise ConfigError(f"a config must be a mapping of sections, got {d!r:.80}")
         d = dict(d or {})
         cfg = cls()
         sections = {s.name for s in dataclasses.fields(cls)}
@@ -181,10 +183,13 @@ class Config:
         """Load a preset name (``paper``, ``cpu``) or a YAML file path."""
         path = resolve_preset(name_or_path)
         try:
-            d = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{path}: not valid YAML: {e}") from e
-        return cls.from_dict(d)
+            d = yaml.safe_load(path.read_text(encoding="utf-8"))
+        except (yaml.YAMLError, UnicodeDecodeError) as e:
+            raise ConfigError(f"{path}: not valid YAML: {e}") from None
+        try:
+            return cls.from_dict(d)
+        except ConfigError as e:
+            raise ConfigError(f"{path}: {e}") from None
 
     def override(self, assignments: list[str] | tuple[str, ...]) -> "Config":
         """Apply ``section.key=value`` strings in place (value parsed as YAML); returns self."""

@@ -33,6 +33,8 @@ from evo.core import metrics as evo_metrics
 from evo.core.trajectory import PosePath3D, PoseTrajectory3D
 from evo.tools import file_interface as evo_files
 
+from .errors import STError
+
 __all__ = [
     # depth
     "GARG_CROP", "EIGEN_CROP", "garg_crop_mask", "crop_mask", "depth_metrics",
@@ -658,12 +660,19 @@ class LoadedTrajectory(NamedTuple):
     fmt: str
 
 
+class TrajectoryFormatError(STError, ValueError):
+    """A trajectory file that is not KITTI or TUM poses (names the file)."""
+
+
 def _first_data_line(path: Path) -> str:
-    with open(path, encoding="utf-8-sig") as f:
-        for line in f:
-            if line.strip() and not line.lstrip().startswith("#"):
-                return line
-    raise ValueError(f"{path}: no pose lines")
+    try:
+        with open(path, encoding="utf-8-sig") as f:
+            for line in f:
+                if line.strip() and not line.lstrip().startswith("#"):
+                    return line
+    except UnicodeDecodeError as e:
+        raise TrajectoryFormatError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from None
+    raise TrajectoryFormatError(f"{path}: no pose lines")
 
 
 def load_trajectory(path: str | os.PathLike) -> LoadedTrajectory:
@@ -675,14 +684,19 @@ def load_trajectory(path: str | os.PathLike) -> LoadedTrajectory:
     """
     path = Path(path)
     n_fields = len(_first_data_line(path).split())
-    if n_fields == 12:
-        traj = evo_files.read_kitti_poses_file(str(path))
-        return LoadedTrajectory(np.array(traj.poses_se3, dtype=np.float64), None, "kitti")
-    if n_fields == 8:
+    if n_fields not in (8, 12):
+        raise TrajectoryFormatError(f"{path}: {n_fields} fields per line; expected 12 (KITTI) "
+                                    "or 8 (TUM)")
+    try:
+        if n_fields == 12:
+            traj = evo_files.read_kitti_poses_file(str(path))
+            return LoadedTrajectory(np.array(traj.poses_se3, dtype=np.float64), None, "kitti")
         traj = evo_files.read_tum_trajectory_file(str(path))
         return LoadedTrajectory(np.array(traj.poses_se3, dtype=np.float64),
                                 np.asarray(traj.timestamps, dtype=np.float64), "tum")
-    raise ValueError(f"{path}: {n_fields} fields per line; expected 12 (KITTI) or 8 (TUM)")
+    except (evo_files.FileInterfaceException, ValueError, IndexError) as e:
+        # evo names neither the file nor the line; this does the first.
+        raise TrajectoryFormatError(f"{path}: {e}") from None
 
 
 def write_kitti_poses(path: str | os.PathLike, poses: np.ndarray) -> None:

@@ -30,7 +30,7 @@ import keras
 
 from .config import Config, TrainConfig
 from . import losses as losses_lib
-from .checkpoints import has_checkpoint_files, restore_newest_good
+from .checkpoints import has_checkpoint_files, make_manager, restore_newest_good
 from .errors import DiskFullError, STError, is_disk_full
 from .rundir import RunDir, append_jsonl, atomic_write_text, read_jsonl
 from .runtime import make_strategy, set_precision  # noqa: F401  (re-exported)
@@ -246,6 +246,10 @@ class TrainStep:
         return fn.get_concrete_function(batch, tf.constant(temporal_weight, tf.float32))
 
 
+def _warn(message: str) -> None:
+    print(message, file=sys.stderr)
+
+
 def _all_finite(v) -> bool:
     value = np.asarray(v.numpy())
     return not np.issubdtype(value.dtype, np.floating) or bool(np.all(np.isfinite(value)))
@@ -356,8 +360,8 @@ class Trainer:
         for i, (opt, _) in enumerate(self.optimizers):
             ckpt_objects[f"optimizer_{i}"] = opt
         self.checkpoint = tf.train.Checkpoint(**ckpt_objects)
-        self.manager = tf.train.CheckpointManager(self.checkpoint, self.run.checkpoints,
-                                                  max_to_keep=cfg.train.keep_checkpoints)
+        self.manager = make_manager(self.checkpoint, self.run.checkpoints,
+                                    cfg.train.keep_checkpoints, report=_warn)
         self.train_step = TrainStep(self.model, self.optimizers, cfg, self.strategy)
         self.eval_step = make_eval_step(self.model, cfg)
         self.metrics_path = self.run.metrics
@@ -368,8 +372,12 @@ class Trainer:
     def restore(self) -> int:
         """Restore the newest checkpoint that loads (damaged ones are reported and skipped);
         returns the step it holds, 0 for a folder without checkpoints."""
-        restored = restore_newest_good(self.checkpoint, self.run.checkpoints,
-                                       report=lambda m: print(m, file=sys.stderr))
+        restored = restore_newest_good(self.checkpoint, self.run.checkpoints, report=_warn,
+                                       move_damaged=True)
+        if restored is not None and restored != self.manager.latest_checkpoint:
+            # The manager still lists what was moved aside; rebuild it from the files.
+            self.manager = make_manager(self.checkpoint, self.run.checkpoints,
+                                        self.cfg.train.keep_checkpoints, report=_warn)
         if restored is None:
             return 0
         step = int(self.step_var.numpy())
@@ -565,8 +573,7 @@ def load_trained_model(run_dir: str | os.PathLike, checkpoint: str | None = None
     ckpt = tf.train.Checkpoint(model=model, intrinsics_ema=intrinsics_ema)
     if checkpoint is not None:
         ckpt.restore(checkpoint).expect_partial()
-    elif restore_newest_good(ckpt, run.checkpoints, partial=True,
-                             report=lambda m: print(m, file=sys.stderr)) is None:
+    elif restore_newest_good(ckpt, run.checkpoints, partial=True, report=_warn) is None:
         raise FileNotFoundError(f"no checkpoint in {run.checkpoints}")
     return model, cfg, intrinsics_ema.numpy()
 

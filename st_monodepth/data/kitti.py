@@ -101,6 +101,14 @@ class ImageSizeMismatchError(KittiFormatError):
     """Images of one sample whose sizes disagree (left/right, frames, or the calibration)."""
 
 
+def _text_lines(path: Path) -> list[str]:
+    """A text file's lines; a file that is not UTF-8 text is a :class:`KittiFormatError`."""
+    try:
+        return path.read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError as e:
+        raise KittiFormatError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from None
+
+
 # ------------------------------------------------------------------------------------------
 # Calibration
 # ------------------------------------------------------------------------------------------
@@ -115,18 +123,17 @@ def read_calib_file(path: str | os.PathLike) -> dict[str, np.ndarray | str]:
     if not path.is_file():
         raise KittiFileNotFoundError(f"calibration file {path} does not exist")
     out: dict[str, np.ndarray | str] = {}
-    with open(path) as f:
-        for lineno, line in enumerate(f, 1):
-            line = line.strip()
-            if not line:
-                continue
-            if ":" not in line:
-                raise KittiFormatError(f"{path}:{lineno}: expected 'KEY: values', got {line!r}")
-            key, value = line.split(":", 1)
-            try:
-                out[key.strip()] = np.array([float(v) for v in value.split()], dtype=np.float64)
-            except ValueError:
-                out[key.strip()] = value.strip()
+    for lineno, line in enumerate(_text_lines(path), 1):
+        line = line.strip()
+        if not line:
+            continue
+        if ":" not in line:
+            raise KittiFormatError(f"{path}:{lineno}: expected 'KEY: values', got {line!r}")
+        key, value = line.split(":", 1)
+        try:
+            out[key.strip()] = np.array([float(v) for v in value.split()], dtype=np.float64)
+        except ValueError:
+            out[key.strip()] = value.strip()
     return out
 
 
@@ -255,7 +262,7 @@ def read_split(path: str | os.PathLike) -> list[SplitEntry]:
     path = Path(path)
     if not path.is_file():
         raise KittiFileNotFoundError(f"split file {path} does not exist")
-    lines = path.read_text().splitlines()
+    lines = _text_lines(path)
     while lines and not lines[-1].strip():
         lines.pop()
     if not lines:
@@ -701,7 +708,7 @@ def read_poses(path: str | os.PathLike) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise KittiFileNotFoundError(f"pose file {path} does not exist")
-    lines = path.read_text().splitlines()
+    lines = _text_lines(path)
     while lines and not lines[-1].strip():
         lines.pop()
     poses = np.tile(np.eye(4), (len(lines), 1, 1))
@@ -853,7 +860,7 @@ def read_timestamps(path: str | os.PathLike) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise KittiFileNotFoundError(f"timestamp file {path} does not exist")
-    lines = path.read_text().splitlines()
+    lines = _text_lines(path)
     while lines and not lines[-1].strip():
         lines.pop()
     out = np.empty(len(lines), dtype=np.float64)
