@@ -13,7 +13,7 @@ KITTI_ODOM ?=
 RUN ?=
 PYTEST_ARGS ?=
 
-.PHONY: install test test-all demo bench bench-quick table1 table2 intrinsics-study intrinsics-recovery loss-curves figures experiments clean
+.PHONY: install test test-all demo reliability bench bench-quick table1 table2 intrinsics-study intrinsics-recovery loss-curves figures experiments clean
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -36,6 +36,12 @@ test-all: $(STAMP)
 ## The main command: synthetic data -> train (cpu preset) -> evaluate -> export -> infer -> report.
 demo: $(STAMP)
 	$(PY) experiments/demo.py --out runs/demo
+
+## Faults and bad input (issue 12): SIGKILL soak, damaged checkpoints, a full disk (a small
+## tmpfs when run as root, else injected ENOSPC), NaN/Inf, fuzzed parsers, bad inference
+## inputs -> results/reliability.json and results/reliability.md.
+reliability: $(STAMP)
+	$(PY) experiments/reliability.py --out results
 
 bench: $(STAMP)
 	$(PY) tools/bench.py --json results/bench.json

@@ -61,6 +61,10 @@ class FrameSource:
             raise InputError(f"{path}: no frame could be decoded")
         return cls(path, fps or (video_fps if video_fps and video_fps > 0 else 10.0), n, "video")
 
+    def frame_name(self, i: int) -> str:
+        """Frame ``i`` as a user finds it: its file, or the video and the index."""
+        return str(self._files[i]) if self.kind in ("folder", "image") else f"{self.path} frame {i}"
+
     def frames(self) -> Iterator[np.ndarray]:
         if self.kind in ("folder", "image"):
             for f in self._files:
@@ -150,8 +154,9 @@ def run_inference(model_dir: str | os.PathLike, input_path: str | os.PathLike,
         if max_frames is not None and i >= max_frames:
             break
         if prev is not None and frame.shape != prev.shape:
-            raise InputError(f"frame {i} has size {frame.shape[1]}x{frame.shape[0]}, "
-                             f"the previous {prev.shape[1]}x{prev.shape[0]}")
+            raise InputError(f"{src.frame_name(i)} has size {frame.shape[1]}x{frame.shape[0]}, "
+                             f"the previous frame {prev.shape[1]}x{prev.shape[0]}; the outputs "
+                             f"of frames 0-{i - 1} are written")
         d = model.depth(frame)
         save_depth_png(out / "depth" / f"{i:06d}.png", d["depth"])
         prev_rgb = colorize_disparity(d["disparity"])
