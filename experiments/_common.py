@@ -146,7 +146,8 @@ def train_mean_row(dataset_root: str | os.PathLike, train_entries, test_entries,
     depth range. The result's ``gt_source`` says which was used.
     """
     import numpy as np
-    from st_monodepth import evaluation, protocols
+    from st_monodepth import evaluation
+    from st_monodepth.evaluation import protocols
     from st_monodepth.data import kitti
     from st_monodepth.data.synthetic import DEPTH_PNG_SCALE
     root = Path(dataset_root)
@@ -586,7 +587,8 @@ def intrinsics_on_test_drives(dataset_root: Path, predictor, meta: dict, test_en
     ``learned``, ``gt``, ``rel_error`` and ``bound_px``, ``observable`` if it is on every drive.
     """
     import numpy as np
-    from st_monodepth import evaluation, protocols
+    from st_monodepth import evaluation
+    from st_monodepth.evaluation import protocols
     from st_monodepth.data import kitti
     dataset_root = Path(dataset_root)
     per_drive = {}

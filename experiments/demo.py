@@ -70,7 +70,8 @@ def trajectory_figure(path: Path, gt, pred, title):
 def main(argv=None):
     args = parse_args(argv)
     import numpy as np
-    from st_monodepth import evaluation, protocols
+    from st_monodepth import evaluation
+    from st_monodepth.evaluation import protocols
     from st_monodepth.config import Config
     from st_monodepth.data import kitti
     from st_monodepth.export import export_run, load_predictor

@@ -44,7 +44,7 @@ def parse_args(argv=None):
 def main(argv=None):
     args = parse_args(argv)
     import numpy as np
-    from st_monodepth import protocols
+    from st_monodepth.evaluation import protocols
     from st_monodepth.data import kitti
     from st_monodepth.export import export_run
     from st_monodepth.predictors import open_model

@@ -78,7 +78,8 @@ def colourbar_ticks(vmin: float, vmax: float) -> list[float]:
 def main(argv=None):
     args = parse_args(argv)
     C.quiet_tensorflow()
-    from st_monodepth import evaluation, protocols
+    from st_monodepth import evaluation
+    from st_monodepth.evaluation import protocols
     from st_monodepth.data import kitti
     from st_monodepth.export import load_predictor
     import numpy as np

@@ -131,7 +131,8 @@ def main(argv=None):
     data, date, drives = sequences(args, data, n)
 
     import numpy as np
-    from st_monodepth import evaluation, protocols
+    from st_monodepth import evaluation
+    from st_monodepth.evaluation import protocols
     from st_monodepth.data import kitti
     from st_monodepth.export import load_predictor
 

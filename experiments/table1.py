@@ -81,7 +81,7 @@ def main(argv=None):
         raise ValueError("no test split (pass --test-split)")
     run = C.main_run(args, cfg, data)
 
-    from st_monodepth import protocols
+    from st_monodepth.evaluation import protocols
     from st_monodepth.data import kitti
     from st_monodepth.export import load_predictor
 

@@ -97,7 +97,8 @@ def main(argv=None):
     run = C.main_run(args, cfg, data)
 
     import numpy as np
-    from st_monodepth import evaluation, protocols
+    from st_monodepth import evaluation
+    from st_monodepth.evaluation import protocols
     from st_monodepth.export import load_predictor
 
     predictor, meta = load_predictor(run=run.run_dir)

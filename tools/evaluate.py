@@ -86,7 +86,8 @@ def _emit(result, args, protocol_lines):
 
 def main(argv=None):
     args = parse_args(argv)
-    from st_monodepth import evaluation, protocols
+    from st_monodepth import evaluation
+    from st_monodepth.evaluation import protocols
     from st_monodepth.data import kitti
 
     if args.command == "trajectory":

@@ -3,19 +3,21 @@
 A *predictor* is anything with the exported interface (``depth(image)``, ``motion(image_t,
 image_t_prime)``): a SavedModel loaded with ``tf.saved_model.load`` or the in-process module
 of a training run (:func:`st_monodepth.export.load_predictor`). The metric arithmetic lives
-in :mod:`st_monodepth.evaluation`; this module only feeds it images, ground truth and
-predictions, so ``tools/evaluate.py``, the experiment scripts and the demo share one path.
+in the other modules of :mod:`st_monodepth.evaluation`; this one only feeds them images,
+ground truth and predictions, so ``tools/evaluate.py``, the experiment scripts and the demo
+share one path.
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from . import evaluation
-from .data import kitti
+from ..data import kitti
+from .depth import evaluate_depth_set, post_process_disparity, train_mean_baseline
+from .intrinsics import intrinsics_report
+from .trajectory import chain_relative_poses, trajectory_metrics, write_kitti_poses
 
 DEPTH_PROTOCOL = ("Eigen-style depth protocol: GT from the Velodyne scan projected into image_02 "
                   "(P_rect_02 . R_rect_00 . T_velo_to_cam){gt}; Garg crop; GT and predictions "
@@ -41,7 +43,7 @@ def predict_depth(predictor, meta: dict, image: np.ndarray, post_process: bool =
         return depth
     disp = out["disparity"].numpy()[0]
     flipped = predictor.depth(tf.constant(np.ascontiguousarray(image[None, :, ::-1])))
-    disp_pp = evaluation.post_process_disparity(disp, flipped["disparity"].numpy()[0][:, ::-1])
+    disp_pp = post_process_disparity(disp, flipped["disparity"].numpy()[0][:, ::-1])
     # depth * disparity_px is the constant baseline * fx at this width.
     k = float(np.median(depth * disp))
     return k / np.maximum(disp_pp, 1e-6)
@@ -66,8 +68,8 @@ def score_depth(gts, preds, median_scaling=False, corrected_gt=False, post_proce
                 min_depth=1e-3, max_depth=80.0) -> dict:
     if not gts:
         raise ValueError("no images to evaluate")
-    result = evaluation.evaluate_depth_set(gts, preds, min_depth=min_depth, max_depth=max_depth,
-                                           crop="garg", median_scaling=median_scaling)
+    result = evaluate_depth_set(gts, preds, min_depth=min_depth, max_depth=max_depth,
+                                crop="garg", median_scaling=median_scaling)
     result["protocol"] = DEPTH_PROTOCOL.format(
         gt=", camera-z depth (corrected variant)" if corrected_gt else
         ", storing the lidar forward coordinate as published (monodepth/monodepth2 quirk)",
@@ -86,7 +88,7 @@ def train_mean_depth(root, train_entries: Sequence[kitti.SplitEntry], test_entri
     if max_train_images and len(train_entries) > max_train_images:
         idx = np.random.default_rng(seed).choice(len(train_entries), max_train_images, replace=False)
         train_entries = [train_entries[i] for i in sorted(idx)]
-    mean = evaluation.train_mean_baseline([kitti.gt_depth(root, e, corrected_gt) for e in train_entries])
+    mean = train_mean_baseline([kitti.gt_depth(root, e, corrected_gt) for e in train_entries])
     gts = [kitti.gt_depth(root, e, corrected_gt) for e in test_entries]
     preds = [np.full(g.shape, float(mean), np.float32) for g in gts]
     result = score_depth(gts, preds, corrected_gt=corrected_gt)
@@ -125,14 +127,14 @@ def evaluate_odometry(predictor, odom_root, sequences: Sequence[str], out_dir=No
         s = kitti.OdometrySequence(odom_root, seq)
         n = len(s) if max_frames is None else min(len(s), max_frames)
         rel, _ = predict_sequence_motion(predictor, (s.read_image(2, i) for i in range(n)))
-        pred = evaluation.chain_relative_poses(rel)
+        pred = chain_relative_poses(rel)
         gt = s.poses[:n]
-        m = evaluation.trajectory_metrics(gt, pred, align="se3")
+        m = trajectory_metrics(gt, pred, align="se3")
         m["n_frames"] = n
         if out_dir is not None:
             out = Path(out_dir)
             out.mkdir(parents=True, exist_ok=True)
-            evaluation.write_kitti_poses(out / f"{s.seq}_pred.txt", pred)
+            write_kitti_poses(out / f"{s.seq}_pred.txt", pred)
             m["trajectory_file"] = str(out / f"{s.seq}_pred.txt")
             m["_gt"], m["_pred"] = gt, pred
         results[s.seq] = m
@@ -167,8 +169,8 @@ def evaluate_intrinsics(predictor, meta: dict, root, entries: Sequence[kitti.Spl
     source = "ground-truth rotations"
     if gt_rotations is None:
         gt_rotations, source = np.asarray(rots), "predicted rotations (no GT poses given)"
-    report = evaluation.intrinsics_report(np.asarray(learned), gt, width=tw, height=th,
-                                          rotations=gt_rotations)
+    report = intrinsics_report(np.asarray(learned), gt, width=tw, height=th,
+                               rotations=gt_rotations)
     report["n_pairs"] = len(samples)
     report["resolution"] = f"{tw}x{th}"
     report["bound_rotation_source"] = source
