@@ -583,10 +583,11 @@ def intrinsics_on_test_drives(dataset_root: Path, predictor, meta: dict, test_en
     """Table III figures of a synthetic dataset's test drives: per drive, the learned
     intrinsics (mean over its (t, t-1) pairs) against the truth with eq. 9's bound from the
     drive's ground-truth rotations; and ``mean``: per parameter, the drive average of
-    ``learned``, ``gt``, ``rel_error`` and ``bound_px``, ``observable`` if it is on every drive.
+    ``learned``, ``gt``, ``rel_error``, ``bound_px`` and ``relative_bound``, and the least
+    determined of the drives' verdicts (:mod:`st_monodepth.observability`).
     """
     import numpy as np
-    from st_monodepth import evaluation, protocols
+    from st_monodepth import evaluation, observability, protocols
     from st_monodepth.data import kitti
     dataset_root = Path(dataset_root)
     per_drive = {}
@@ -600,8 +601,8 @@ def intrinsics_on_test_drives(dataset_root: Path, predictor, meta: dict, test_en
     for k in ("fx", "fy", "x0", "y0"):
         vals = [r[k] for r in per_drive.values()]
         mean[k] = {q: float(np.mean([v[q] for v in vals]))
-                   for q in ("learned", "gt", "rel_error", "bound_px")}
-        mean[k]["observable"] = bool(all(v["observable"] for v in vals))
+                   for q in ("learned", "gt", "rel_error", "bound_px", "relative_bound")}
+        mean[k]["verdict"] = observability.weakest([v["verdict"] for v in vals])
     return {"per_drive": per_drive, "mean": mean}
 
 

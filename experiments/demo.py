@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -169,6 +170,16 @@ def _convergence(run_dir: Path) -> dict:
     return out
 
 
+def _self_diagnosis(run_dir: Path) -> dict:
+    """The training run's own verdict per parameter (``RUN/observability.json``)."""
+    from st_monodepth.observability import REPORT_FILE
+    path = run_dir / REPORT_FILE
+    if not path.is_file():
+        return {}
+    return {k: {"verdict": v["verdict"], "relative_bound": v["relative_bound"]}
+            for k, v in json.loads(path.read_text())["parameters"].items()}
+
+
 def _summary(cfg, run, depth, depth_med, baseline, odom, intr_mean, infer, timings):
     pick = lambda d: {k: d[k] for k in ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "n_images")}
     return {"steps": run.steps,
@@ -180,10 +191,16 @@ def _summary(cfg, run, depth, depth_med, baseline, odom, intr_mean, infer, timin
                          for s, m in odom.items()},
             "intrinsics": intr_mean, "inference_frames": infer["frames"],
             "within_3_percent_from": _convergence(Path(run.run_dir)),
+            "self_diagnosis": _self_diagnosis(Path(run.run_dir)),
             "timings_s": timings}
 
 
+def _pct(rel) -> str:
+    return "no rotation" if rel is None or not math.isfinite(rel) else f"{100 * rel:.0f} %"
+
+
 def _report(s, depth, odom, intr_reports):
+    from st_monodepth.observability import THRESHOLDS_TEXT
     lines = ["# st_monodepth demo report", "",
              f"Synthetic KITTI-format data, combined model, `cpu` preset at {s['resolution']}, "
              f"{s['steps']} steps. Wall time {s['timings_s']['total_s'] / 60:.1f} min "
@@ -214,11 +231,18 @@ def _report(s, depth, odom, intr_reports):
                      f"{m['ate5_mean']:.4f} ± {m['ate5_std']:.4f} |")
     lines += ["", "![trajectory](trajectory.png)", "",
               f"## Intrinsics (pixels at {s['resolution']}; mean over the test drives' pairs)", "",
-              "| | learned | ground truth | rel. error | bound δ (eq. 9, px) | observable (bound < 5 %) |",
-              "|---|---|---|---|---|---|"]
+              "| | learned | ground truth | rel. error | bound δ (eq. 9, px) | verdict from GT "
+              "rotations | self-diagnosed in training |",
+              "|---|---|---|---|---|---|---|"]
+    diag = s.get("self_diagnosis", {})
     for k, v in s["intrinsics"].items():
+        own = diag.get(k, {})
+        own_text = (f"{own['verdict']} ({_pct(own['relative_bound'])})" if own else "-")
         lines.append(f"| {k} | {v['learned']:.1f} | {v['gt']:.1f} | {100 * v['rel_error']:.1f} % | "
-                     f"{v['bound_px']:.1f} | {'yes' if v['observable'] else 'no'} |")
+                     f"{v['bound_px']:.1f} | {v['verdict']} ({_pct(v['relative_bound'])}) | "
+                     f"{own_text} |")
+    lines += ["", "Verdicts (`st_monodepth/observability.py`): the eq. 9 bound relative to the "
+              "focal length, in brackets; " + THRESHOLDS_TEXT + "."]
     lines += ["", f"Inference: {s['inference_frames']} frames of a held-out drive through the "
               "exported SavedModel -> `inference/` (16-bit depth PNGs, KITTI/TUM trajectories, "
               "intrinsics.json).", ""]

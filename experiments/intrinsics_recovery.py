@@ -87,7 +87,7 @@ def run_camera(name: str, args) -> dict:
 
 def markdown(rows: list[dict], wall_s: float) -> str:
     lines = ["| camera | param | initial → learned → truth (px at 256×64) | initial error | "
-             "learned error | eq. 9 bound (px) | observable (bound < 5 %) | training |",
+             "learned error | eq. 9 bound (px) | verdict (GT rotations) | training |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         for n in NAMES:
@@ -96,7 +96,7 @@ def markdown(rows: list[dict], wall_s: float) -> str:
             lines.append(
                 f"| {r['camera']} | {n} | {v['initial']:.1f} → {v['learned']:.1f} → {v['gt']:.1f} "
                 f"| {100 * init_err:+.0f} % | {100 * v['rel_error']:.1f} % | {v['bound_px']:.0f} | "
-                f"{'yes' if v['observable'] else 'no'} | {r['steps']} steps, "
+                f"{v['verdict']} | {r['steps']} steps, "
                 f"{r['train_s'] / 60:.1f} min |")
     lines += ["", f"Wall time of the whole script: {wall_s / 60:.1f} min."]
     return "\n".join(lines) + "\n"

@@ -38,7 +38,7 @@ NAMES = ("fx", "fy", "x0", "y0")
 CSV_COLUMNS = ["source", "row", "drive", "seed", "steps", "init_fx", "init_fy", "init_x0",
                "init_y0", "fx", "fy", "x0", "y0", "fx_std", "fy_std", "x0_std", "y0_std",
                "gt_fx", "gt_fy", "gt_x0", "gt_y0", "r_y_rms", "r_x_rms", "bound_fx", "bound_fy",
-               "fx_observable", "fy_observable", "bound_rotations", "resolution", "n_pairs"]
+               "fx_verdict", "fy_verdict", "bound_rotations", "resolution", "n_pairs"]
 
 
 def parse_args(argv=None):
@@ -132,6 +132,7 @@ def main(argv=None):
 
     import numpy as np
     from st_monodepth import evaluation, protocols
+    from st_monodepth.observability import THRESHOLDS_TEXT
     from st_monodepth.data import kitti
     from st_monodepth.export import load_predictor
 
@@ -175,7 +176,7 @@ def main(argv=None):
             **{f"gt_{nm}": g[j] for j, nm in enumerate(NAMES)},
             "r_y_rms": rep["fx"]["r_rad"], "r_x_rms": rep["fy"]["r_rad"],
             "bound_fx": rep["fx"]["bound_px"], "bound_fy": rep["fy"]["bound_px"],
-            "fx_observable": rep["fx"]["observable"], "fy_observable": rep["fy"]["observable"],
+            "fx_verdict": rep["fx"]["verdict"], "fy_verdict": rep["fy"]["verdict"],
             "bound_rotations": rep["bound_rotation_source"], "resolution": rep["resolution"],
             "n_pairs": rep["n_pairs"], "report": rep,
         })
@@ -198,11 +199,11 @@ def main(argv=None):
     main_headers = ["Camera parameter", f"Learned, ours ({res})", f"GT ({res})",
                     "error %", f"Learned, published ({w}x{h})", f"GT ({w}x{h})",
                     "error % (from published)"]
-    seq_cols = ["drive", "seed", "init", "learned", "r_y_rms", "bound_fx", "fx_observable",
-                "r_x_rms", "bound_fy", "fy_observable"]
+    seq_cols = ["drive", "seed", "init", "learned", "r_y_rms", "bound_fx", "fx_verdict",
+                "r_x_rms", "bound_fy", "fy_verdict"]
     seq_headers = ["Sequence", "seed", "initial fx, fy, x0, y0", "learned fx, fy, x0, y0",
-                   "r_y RMS (rad)", "δfx bound (px)", "fx observable (<5 %)",
-                   "r_x RMS (rad)", "δfy bound (px)", "fy observable (<5 %)"]
+                   "r_y RMS (rad)", "δfx bound (px)", "fx verdict",
+                   "r_x RMS (rad)", "δfy bound (px)", "fy verdict"]
     seq_rows = []
     for r in per_run:
         init = ", ".join("-" if r[f"init_{nm}"] is None else f"{r[f'init_{nm}']:.1f}"
@@ -225,8 +226,8 @@ def main(argv=None):
         "(sample std, ddof=1) over the runs; error % = |mean learned - GT| / GT",
         "observability bound (eq. 9): δfx < 2 fx² / (w² r_y), δfy < 2 fy² / (h² r_x) with "
         "the RMS per-pair yaw r_y and pitch r_x of the sequence, from "
-        f"{per_run[0]['bound_rotations']}; observable when the bound is below 5 % of the GT "
-        "value",
+        f"{per_run[0]['bound_rotations']}; verdict (st_monodepth/observability.py): "
+        + THRESHOLDS_TEXT,
         f"published rows ({P.TABLE3_SOURCE}): {P.PAPER}, Table III - {P.TABLE3_RUNS} models "
         f"on ten 2011_09_28 sequences, image_02, pixels at {w}x{h}; the published 'error %' "
         "column is computed here from the published mean and GT",

@@ -71,6 +71,11 @@ class ModelConfig:
     init_fy_range: tuple[float, float] = (1.2, 2.6)
     init_x0_range: tuple[float, float] = (0.4, 0.6)
     init_y0_range: tuple[float, float] = (0.4, 0.6)
+    # "learned": the paper's method, K predicted by the intrinsics group. "calibrated": K from
+    # the dataset's calibration (a documented option for calibrated rigs, not the paper's
+    # method); the trainer fills `calibration` = (fx/W, fy/H, x0/W, y0/H) from the data.
+    intrinsics: str = "learned"
+    calibration: tuple[float, ...] = ()
 
 
 @dataclass
@@ -125,6 +130,9 @@ class TrainConfig:
     on_nonfinite: str = "stop"        # "stop" (keep last good checkpoint) or "skip" the batch
     strategy: str = "default"         # "default", "mirrored" or "multiworker"
     jit_compile: bool = False         # compile the train step with XLA
+    # Steps the intrinsics self-diagnosis averages the predicted rotations over
+    # (st_monodepth/observability.py): RUN/observability.json and the verdict_* log fields.
+    observability_window: int = 200
 
 
 @dataclass

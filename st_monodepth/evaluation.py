@@ -33,6 +33,8 @@ from evo.core import metrics as evo_metrics
 from evo.core.trajectory import PosePath3D, PoseTrajectory3D
 from evo.tools import file_interface as evo_files
 
+from . import observability
+
 __all__ = [
     # depth
     "GARG_CROP", "EIGEN_CROP", "garg_crop_mask", "crop_mask", "depth_metrics",
@@ -773,36 +775,33 @@ def observability_bound(gt_intrinsics: Sequence[float], width: float, height: fl
     r_x = _aggregate(vecs[:, 0], aggregate)
     r_y = _aggregate(vecs[:, 1], aggregate)
 
-    def bound(f: float, size: float, r: float) -> float:
-        # r -> 0: no rotation, eq. 9 diverges and K is not determined at all.
-        return 2.0 * f ** 2 / (size ** 2 * r) if r > 1e-15 else math.inf
-
+    bound = observability.focal_bound
     return {"fx": bound(fx, float(width), r_y), "fy": bound(fy, float(height), r_x),
             "r_x": r_x, "r_y": r_y, "n_pairs": int(vecs.shape[0]), "aggregate": aggregate}
 
 
 def intrinsics_report(learned: np.ndarray, gt: Sequence[float],
                       width: float | None = None, height: float | None = None,
-                      rotations: np.ndarray | None = None, aggregate: str = "rms",
-                      observable_fraction: float = 0.05) -> dict[str, dict[str, Any]]:
-    """Learned vs. GT intrinsics (Table III) with the eq. 9 observability bound.
+                      rotations: np.ndarray | None = None,
+                      aggregate: str = "rms") -> dict[str, dict[str, Any]]:
+    """Learned vs. GT intrinsics (Table III) with the eq. 9 bound and the verdict.
 
     Args:
         learned: ``[N, 4]`` estimates (e.g. one per independent run, or per frame pair) or
             ``[4]``, as ``(fx, fy, x0, y0)`` pixels at ``width`` x ``height``.
         gt: ``[4]`` GT intrinsics at the same resolution.
         width, height, rotations, aggregate: for :func:`observability_bound`; without
-            them ``bound_px`` and ``observable`` are None.
-        observable_fraction: a parameter counts as observable when its bound is below
-            this fraction (5 %) of its GT value.
+            them ``bound_px``, ``verdict`` and ``observable`` are None.
 
     Returns:
         ``{"fx"|"fy"|"x0"|"y0": {learned (mean, px), learned_std (px, sample std ddof=1
         over the N estimates; 0 for N=1), gt (px), error_px (mean - gt), rel_error
-        (|mean - gt| / gt), bound_px, observable, r_rad, n_estimates}}``.
-        The paper gives no bound for the principal point; x0 uses the fx bound and y0 the
-        fy bound (both are recovered from the same rotation-induced flow), compared to
-        5 % of x0 and y0 respectively.
+        (|mean - gt| / gt), bound_px, relative_bound (bound / GT focal), verdict,
+        observable (verdict == determined), r_rad, n_estimates}}``.
+        The verdict is :func:`st_monodepth.observability.verdict` from the GT rotations and
+        intrinsics (the same function as the trainer's self-diagnosis, which uses the
+        predicted ones). The paper gives no bound for the principal point; x0 inherits the
+        fx bound and verdict and y0 the fy ones.
     """
     est = np.atleast_2d(np.asarray(learned, dtype=np.float64))
     gt_v = np.asarray(gt, dtype=np.float64).reshape(-1)
@@ -811,11 +810,13 @@ def intrinsics_report(learned: np.ndarray, gt: Sequence[float],
                          f"{gt_v.shape}")
     mean = est.mean(axis=0)
     std = est.std(axis=0, ddof=1) if est.shape[0] > 1 else np.zeros(4)
-    bounds = None
+    bounds = verdicts = None
     if rotations is not None:
         if width is None or height is None:
             raise ValueError("width and height are needed with rotations")
         bounds = observability_bound(gt_v, width, height, rotations, aggregate)
+        verdicts = observability.diagnose_rotations(gt_v, width, height,
+                                                    _rotation_vectors(rotations))
     # Which focal bound and rotation axis each parameter inherits.
     source = {"fx": ("fx", "r_y"), "fy": ("fy", "r_x"), "x0": ("fx", "r_y"),
               "y0": ("fy", "r_x")}
@@ -825,14 +826,17 @@ def intrinsics_report(learned: np.ndarray, gt: Sequence[float],
             "learned": float(mean[i]), "learned_std": float(std[i]), "gt": float(gt_v[i]),
             "error_px": float(mean[i] - gt_v[i]),
             "rel_error": float(abs(mean[i] - gt_v[i]) / abs(gt_v[i])),
-            "bound_px": None, "observable": None, "r_rad": None,
-            "n_estimates": int(est.shape[0]),
+            "bound_px": None, "relative_bound": None, "verdict": None, "observable": None,
+            "r_rad": None, "n_estimates": int(est.shape[0]),
         }
         if bounds is not None:
             bkey, rkey = source[name]
             entry["bound_px"] = bounds[bkey]
             entry["r_rad"] = bounds[rkey]
-            entry["observable"] = bool(bounds[bkey] < observable_fraction * abs(gt_v[i]))
+            entry["relative_bound"] = bounds[bkey] / abs(gt_v[0 if bkey == "fx" else 1])
+            entry["verdict"] = observability.verdict(entry["relative_bound"],
+                                                     verdicts[name]["informative_pairs"])
+            entry["observable"] = entry["verdict"] == observability.DETERMINED
         report[name] = entry
     return report
 

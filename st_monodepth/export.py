@@ -14,7 +14,10 @@ The exported directory loads with plain ``tf.saved_model.load`` (no project impo
   (axis-angle, rad) and ``translation`` (m), and ``intrinsics`` ``[N, 4]`` = fx, fy, x0, y0 in
   pixels **of the input size**.
 * Constants: ``baseline_m``, ``train_height``, ``train_width``, ``intrinsics_train``
-  (fx, fy, x0, y0 at the training resolution).
+  (fx, fy, x0, y0 at the training resolution), ``intrinsics_mode`` (``learned`` or
+  ``calibrated``) and ``observability_json``: the training run's ``observability.json``
+  (whether its footage determined each intrinsic, :mod:`st_monodepth.observability`), e.g.
+  ``json.loads(tf.saved_model.load(d).observability_json.numpy())``.
 
 uint8 and float32 inputs are separate concrete functions of the same ``tf.function``; the
 serving signatures are ``depth``, ``depth_uint8``, ``motion`` and ``motion_uint8``.
@@ -35,6 +38,7 @@ import numpy as np
 import tensorflow as tf
 
 from . import geometry
+from .observability import REPORT_FILE, unknown_observability
 
 POSE_CONVENTION = "T_t_prime_to_t maps points from camera t' to camera t (metres)"
 
@@ -60,7 +64,7 @@ class DepthMotionModule(tf.Module):
     """The exported object. Works on any input size by resizing to the training size."""
 
     def __init__(self, model, baseline_m: float, intrinsics_train, train_height: int,
-                 train_width: int):
+                 train_width: int, observability: dict | None = None):
         super().__init__(name="st_monodepth")
         self.model = model
         self.baseline_m = tf.Variable(float(baseline_m), trainable=False, name="baseline_m")
@@ -69,6 +73,14 @@ class DepthMotionModule(tf.Module):
         self.train_height = tf.Variable(int(train_height), trainable=False, name="train_height")
         self.train_width = tf.Variable(int(train_width), trainable=False, name="train_width")
         self._hw = (int(train_height), int(train_width))
+        mode = getattr(getattr(model, "cfg", None), "intrinsics", "learned")
+        # Kept as text: tf.Module would wrap a dict attribute for tracking.
+        self._observability_text = json.dumps(observability if observability is not None
+                                              else unknown_observability(mode))
+        self._intrinsics_mode = mode
+        self.intrinsics_mode = tf.Variable(mode, trainable=False, name="intrinsics_mode")
+        self.observability_json = tf.Variable(self._observability_text, trainable=False,
+                                              name="observability_json")
         # Constants for the fixed-size graphs: LiteRT keeps tf.Variables as resource variables
         # that its interpreter only fills through a separate initialiser subgraph.
         self._baseline = float(baseline_m)
@@ -164,14 +176,18 @@ class DepthMotionModule(tf.Module):
         """The constants every export carries (JSON-serialisable)."""
         return {"baseline_m": self._baseline, "intrinsics_train": list(self._intrinsics),
                 "train_height": self._hw[0], "train_width": self._hw[1],
-                "pose_convention": POSE_CONVENTION}
+                "pose_convention": POSE_CONVENTION,
+                "intrinsics_mode": self._intrinsics_mode,
+                "observability": json.loads(self._observability_text)}
 
 
 def export_saved_model(model, out_dir: str | os.PathLike, baseline_m: float, intrinsics_train,
-                       train_height: int, train_width: int, metadata: dict | None = None) -> Path:
+                       train_height: int, train_width: int, metadata: dict | None = None,
+                       observability: dict | None = None) -> Path:
     """Write the SavedModel (and ``st_monodepth.json`` with human-readable metadata)."""
     out_dir = Path(out_dir)
-    module = DepthMotionModule(model, baseline_m, intrinsics_train, train_height, train_width)
+    module = DepthMotionModule(model, baseline_m, intrinsics_train, train_height, train_width,
+                               observability)
     img = lambda dt: tf.TensorSpec([None, None, None, 3], dt)
     signatures = {}
     for suffix, dt in (("", tf.float32), ("_uint8", tf.uint8)):
@@ -189,7 +205,8 @@ FORMATS = ("saved_model", "litert", "onnx")
 
 def export_model(model, out_dir: str | os.PathLike, baseline_m: float, intrinsics_train,
                  train_height: int, train_width: int, fmt: str = "saved_model",
-                 quantize: str = "none", metadata: dict | None = None) -> Path:
+                 quantize: str = "none", metadata: dict | None = None,
+                 observability: dict | None = None) -> Path:
     """Write ``model`` in one of :data:`FORMATS` to ``out_dir`` (a directory).
 
     ``saved_model``: :func:`export_saved_model`. ``litert``: ``depth.tflite``,
@@ -203,8 +220,9 @@ def export_model(model, out_dir: str | os.PathLike, baseline_m: float, intrinsic
         raise ValueError(f"--quantize {quantize} applies to the litert format only, not {fmt}")
     if fmt == "saved_model":
         return export_saved_model(model, out_dir, baseline_m, intrinsics_train, train_height,
-                                  train_width, metadata)
-    module = DepthMotionModule(model, baseline_m, intrinsics_train, train_height, train_width)
+                                  train_width, metadata, observability)
+    module = DepthMotionModule(model, baseline_m, intrinsics_train, train_height, train_width,
+                               observability)
     meta = {**module.metadata(), **(metadata or {})}
     if fmt == "litert":
         from .export_litert import export_litert
@@ -234,7 +252,20 @@ def export_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike,
         raise ValueError(f"run {run_dir} has no valid learned intrinsics ({intr}); was it trained?")
     return export_model(model, out_dir, baseline_m, intr, cfg.data.height, cfg.data.width,
                         fmt=fmt, quantize=quantize,
-                        metadata={"run": str(run_dir), "arch": cfg.model.arch})
+                        metadata={"run": str(run_dir), "arch": cfg.model.arch},
+                        observability=read_observability(run_dir, cfg.model.intrinsics))
+
+
+def read_observability(run_dir: str | os.PathLike, mode: str = "learned") -> dict:
+    """``RUN/observability.json`` (written by the trainer), or :func:`unknown_observability`."""
+    path = Path(run_dir) / REPORT_FILE
+    if not path.is_file():
+        return unknown_observability(mode)
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path} is not valid JSON ({e}); re-run training's end or delete "
+                         "it to export without a verdict") from e
 
 
 def load_predictor(run: str | os.PathLike | None = None, model: str | os.PathLike | None = None):
@@ -253,10 +284,9 @@ def load_predictor(run: str | os.PathLike | None = None, model: str | os.PathLik
         if not info_path.exists():
             raise FileNotFoundError(f"{info_path} is missing; cannot know the training baseline")
         baseline = float(json.loads(info_path.read_text())["baseline_m"])
-        module = DepthMotionModule(net, baseline, intr, cfg.data.height, cfg.data.width)
-        meta = {"baseline_m": baseline, "intrinsics_train": [float(v) for v in intr],
-                "train_height": cfg.data.height, "train_width": cfg.data.width,
-                "run": str(run), "arch": cfg.model.arch}
+        module = DepthMotionModule(net, baseline, intr, cfg.data.height, cfg.data.width,
+                                   read_observability(run, cfg.model.intrinsics))
+        meta = {**module.metadata(), "run": str(run), "arch": cfg.model.arch}
         return module, meta
     model = Path(model)
     if not (model / "saved_model.pb").exists():

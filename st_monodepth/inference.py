@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from . import evaluation
+from .observability import unknown_observability
 from .predictors import ModelError, open_model
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm")
@@ -177,5 +178,10 @@ def run_inference(model_dir: str | os.PathLike, input_path: str | os.PathLike,
             "intrinsics_per_pair": [dict(zip(("fx", "fy", "x0", "y0"), k)) for k in intrinsics],
             "trajectory": {"kitti": "trajectory_kitti.txt", "tum": "trajectory_tum.txt",
                            "convention": "camera-to-world poses, world = first camera"}})
+    obs = model.meta.get("observability") or unknown_observability(
+        model.meta.get("intrinsics_mode", "learned"))
+    summary["observability"] = obs
+    # Metric depth is B fx / d: say so where the scale rests on an fx the footage left open.
+    summary["metric_scale_warning"] = obs.get("warning")
     (out / "intrinsics.json").write_text(json.dumps(summary, indent=2))
     return summary

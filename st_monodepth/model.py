@@ -46,7 +46,7 @@ from .geometry import rotation_matrix as _rotation_matrix
 from .networks.common import (ARCHS, MOTION_FEATURES, Seeds, he, softplus_inverse, validate,
                               validate_motion)
 from .networks.depth import DepthDecoder, DepthEncoder, wire_depth_net as _wire_depth_net
-from .networks.motion import FCGroup, PixelIntrinsics, PoseCNN
+from .networks.motion import CalibratedIntrinsics, FCGroup, PixelIntrinsics, PoseCNN
 
 __all__ = ["STMonoDepth", "build_model", "count_parameters", "forward_gflops",
            "flops_breakdown", "architecture_plan", "motion_feature_width", "profiled_flops",
@@ -127,6 +127,10 @@ class STMonoDepth(keras.Model):
         self.intrinsics_head = FCGroup(cfg.fc_units, 4, 1e-3, intr_bias, seeds,
                                        name="intrinsics")
         self.pixel_intrinsics = PixelIntrinsics(name="intrinsics")
+        # Calibrated mode never calls the intrinsics group, so it has no variables; it is still
+        # constructed so that every other layer gets the same seed in both modes.
+        self.calibrated_intrinsics = (CalibratedIntrinsics(cfg.calibration, name="intrinsics")
+                                      if cfg.intrinsics == "calibrated" else None)
         self.code_pool = self.pair_features = None
         if cfg.arch == "combined":
             self.code_pool = (keras.layers.Flatten(name="motion_flatten")
@@ -191,8 +195,10 @@ class STMonoDepth(keras.Model):
     def _motion_outputs(self, features, image) -> dict:
         return {"rotation": self.rotation_head.predict(features),
                 "translation": self.translation_head.predict(features),
-                "intrinsics": self.pixel_intrinsics(self.intrinsics_head.predict(features),
-                                                    image)}
+                "intrinsics": (self.calibrated_intrinsics(features, image)
+                               if self.calibrated_intrinsics is not None else
+                               self.pixel_intrinsics(self.intrinsics_head.predict(features),
+                                                     image))}
 
     def _fixed_size(self) -> bool:
         """Whether the motion path only works at the training size (flattened codes)."""

@@ -107,6 +107,8 @@ class SavedModelPredictor(Predictor):
             "intrinsics_train": self._model.intrinsics_train.numpy().tolist(),
             "train_height": int(self._model.train_height.numpy()),
             "train_width": int(self._model.train_width.numpy())}
+        if "observability" not in meta and hasattr(self._model, "observability_json"):
+            meta["observability"] = json.loads(self._model.observability_json.numpy())
         super().__init__(meta, path)
 
     def depth(self, frame):

@@ -14,6 +14,7 @@ any number of replicas; scale it yourself if you scale the global batch.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -30,6 +31,7 @@ import keras
 
 from .config import Config, TrainConfig
 from . import losses as losses_lib
+from . import observability
 from .runtime import make_strategy, set_precision  # noqa: F401  (re-exported)
 
 PARAMETER_GROUPS = ("encoder", "decoder", "pose_cnn", "motion_code", "translation", "rotation",
@@ -99,6 +101,8 @@ def make_optimizers(model, t: TrainConfig) -> list[tuple[keras.optimizers.Optimi
     groups = model.parameter_groups()
     covered = set()
     for name, variables in groups.items():
+        if not variables:      # e.g. the intrinsics group of model.intrinsics=calibrated
+            continue
         key = (float(t.lr_multipliers.get(name, 1.0)), int(t.lr_start_steps.get(name, 0)),
                float(t.group_beta_1.get(name, t.beta_1)))
         by_setting.setdefault(key, []).extend(variables)
@@ -129,13 +133,26 @@ def temporal_weight_at(step: int, loss_cfg) -> float:
     return min(1.0, (step - loss_cfg.temporal_start_step + 1) / loss_cfg.temporal_ramp_steps)
 
 
-def _motion_stats(outputs) -> dict[str, tf.Tensor]:
+def _motion_stats(outputs, height, width) -> dict[str, tf.Tensor]:
     """Batch RMS of the predicted rotation (rad) and translation (m): a cheap way to watch
-    the pose head wake up, since the intrinsics only converge once it predicts rotation."""
-    rot = tf.cast(outputs["rotation"], tf.float32)
+    the pose head wake up, since the intrinsics only converge once it predicts rotation.
+
+    Also what the self-diagnosis of the intrinsics (:mod:`st_monodepth.observability`)
+    accumulates: the mean square of the pitch (r_x) and yaw (r_y), and the fraction of pairs
+    whose own pitch / yaw is informative for fy / fx at the predicted focal lengths."""
+    rot = tf.reshape(tf.cast(outputs["rotation"], tf.float32), [-1, 3])
     trans = tf.cast(outputs["translation"], tf.float32)
+    intr = tf.reshape(tf.cast(outputs["intrinsics"], tf.float32), [-1, 4])
+    w, h = tf.cast(width, tf.float32), tf.cast(height, tf.float32)
+    # |r| >= 2 f / size^2: this pair alone bounds the focal error below f (observability.py).
+    informative = lambda r, f, size: tf.reduce_mean(
+        tf.cast(tf.abs(r) >= 2.0 * f / size ** 2, tf.float32))
     return {"rotation_rms": tf.sqrt(tf.reduce_mean(tf.reduce_sum(rot ** 2, -1))),
-            "translation_rms": tf.sqrt(tf.reduce_mean(tf.reduce_sum(trans ** 2, -1)))}
+            "translation_rms": tf.sqrt(tf.reduce_mean(tf.reduce_sum(trans ** 2, -1))),
+            "rotation_x_ms": tf.reduce_mean(rot[:, 0] ** 2),
+            "rotation_y_ms": tf.reduce_mean(rot[:, 1] ** 2),
+            "rotation_x_informative": informative(rot[:, 0], intr[:, 1], h),
+            "rotation_y_informative": informative(rot[:, 1], intr[:, 0], w)}
 
 
 class TrainStep:
@@ -195,7 +212,8 @@ class TrainStep:
         grads = [g / n for g in grads]
         intr = tf.reduce_mean(tf.cast(outputs["intrinsics"], tf.float32), axis=[0, 1])
         intr = ctx.all_reduce(tf.distribute.ReduceOp.SUM, intr) / n
-        terms = dict(terms, **_motion_stats(outputs))
+        terms = dict(terms, **_motion_stats(outputs, tf.shape(batch["left"])[2],
+                                            tf.shape(batch["left"])[3]))
         terms = {k: ctx.all_reduce(tf.distribute.ReduceOp.SUM, tf.cast(v, tf.float32)) / n
                  for k, v in terms.items()}
         terms["loss"] = mean_loss
@@ -319,6 +337,8 @@ class TrainResult:
     stopped: str            # "completed", "interrupted" or "nonfinite"
     intrinsics_mean: list[float]
     seconds: float
+    # RUN/observability.json's content: the intrinsics verdict (observability.py).
+    observability: dict | None = None
 
 
 class Trainer:
@@ -366,6 +386,10 @@ class Trainer:
         self.eval_step = make_eval_step(self.model, cfg)
         self.metrics_path = self.run_dir / "metrics.jsonl"
         self.val_path = self.run_dir / "val_metrics.jsonl"
+        self.observability_path = self.run_dir / observability.REPORT_FILE
+        self.diagnosis = observability.SelfDiagnosis(
+            cfg.train.observability_window, cfg.train.batch_size * len(cfg.data.src_offsets),
+            cfg.data.width, cfg.data.height)
         self._stop_signal: int | None = None
 
     # -- checkpoints ---------------------------------------------------------------------------
@@ -378,6 +402,9 @@ class Trainer:
         step = int(self.step_var.numpy())
         _truncate_jsonl(self.metrics_path, step)
         _truncate_jsonl(self.val_path, step)
+        logged = [r for r in read_jsonl(self.metrics_path) if "rotation_x_ms_recent" in r]
+        if logged:
+            self.diagnosis.restore(logged[-1], step)
         return step
 
     def save(self) -> str:
@@ -414,6 +441,7 @@ class Trainer:
         t0 = time.perf_counter()
         step = start
         stopped = "completed"
+        report = None
         log_file = open(self.metrics_path, "a")
         try:
             while step < total:
@@ -440,6 +468,8 @@ class Trainer:
                 self.step_var.assign(step)
                 intr_np = intr.numpy()
                 self._update_ema(intr_np, step)
+                self.diagnosis.update(step, {k: float(terms[k].numpy())
+                                             for k in observability.SelfDiagnosis.FIELDS})
                 if step % cfg.train.log_every == 0 or step == total:
                     record = self._record(step, terms, intr_np, batch, tw, time.perf_counter() - t0)
                     log_file.write(json.dumps(record) + "\n")
@@ -459,6 +489,7 @@ class Trainer:
                     break
             if stopped in ("completed", "interrupted"):
                 self.save()
+                report = self.write_observability()
         finally:
             log_file.close()
             writer.close()
@@ -467,7 +498,27 @@ class Trainer:
             for s, h in old_handlers.items():
                 signal.signal(s, h)
         return TrainResult(self.run_dir, step, stopped, self.intrinsics_ema.numpy().tolist(),
-                           time.perf_counter() - t0)
+                           time.perf_counter() - t0, report)
+
+    def write_observability(self) -> dict:
+        """``RUN/observability.json``: whether this footage determined the learned intrinsics,
+        self-diagnosed from the predicted rotations (no ground truth)."""
+        intr = self.intrinsics_ema.numpy().tolist()
+        if self.cfg.model.intrinsics == "calibrated":
+            params = observability.calibrated_report(intr)
+            source = "model.intrinsics=calibrated: K from the dataset's calibration"
+        else:
+            params = self.diagnosis.report(intr)
+            source = (f"self-diagnosis: eq. 9 with the learned intrinsics and the predicted "
+                      f"rotations of the last {self.diagnosis.n_pairs()} training pairs")
+        report = {"step": int(self.step_var.numpy()), "intrinsics_mode": self.cfg.model.intrinsics,
+                  "resolution": [self.cfg.data.width, self.cfg.data.height],
+                  "source": source, "thresholds": observability.THRESHOLDS_TEXT,
+                  "parameters": params,
+                  "warning": observability.metric_scale_warning(params)}
+        _atomic_write(self.observability_path,
+                      json.dumps(observability.jsonable(report), indent=2))
+        return report
 
     def _record(self, step, terms, intr, batch, tw, elapsed) -> dict[str, Any]:
         lr = float(LearningRate.from_train_config(self.cfg.train)(step - 1).numpy())
@@ -479,6 +530,7 @@ class Trainer:
         # convergence can be read from the log as it will be deployed.
         rec.update({f"{n}_ema": float(v)
                     for n, v in zip(INTRINSICS_NAMES, self.intrinsics_ema.numpy())})
+        rec.update(self.diagnosis.record(self.intrinsics_ema.numpy()))
         t = self.cfg.train
         for group in self.model.parameter_groups():
             rec[f"lr_{group}"] = float(LearningRate.from_train_config(
@@ -552,6 +604,22 @@ def load_trained_model(run_dir: str | os.PathLike, checkpoint: str | None = None
     return model, cfg, intrinsics_ema.numpy()
 
 
+def with_calibration(cfg: Config, intrinsics_px) -> Config:
+    """``cfg`` with ``model.calibration`` from the data's mean calibration ``(fx, fy, x0, y0)``
+    (pixels at the working resolution) when ``model.intrinsics=calibrated`` and none is set.
+
+    Returns a new config (the given one is not changed). KITTI's dates differ in their
+    calibration by well under 1 %, so one K for the whole training set is accurate enough.
+    """
+    m = cfg.model
+    if m.intrinsics != "calibrated" or m.calibration:
+        return cfg
+    w, h = float(cfg.data.width), float(cfg.data.height)
+    fx, fy, x0, y0 = (float(v) for v in intrinsics_px)
+    model = dataclasses.replace(m, calibration=(fx / w, fy / h, x0 / w, y0 / h))
+    return dataclasses.replace(cfg, model=model)
+
+
 def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | os.PathLike,
                         run_dir: str | os.PathLike, val_split: str | os.PathLike | None = None,
                         resume: bool = False, epochs: float | None = None,
@@ -573,14 +641,15 @@ def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | 
     if val_split:
         val_set = kitti.RawDataset(data_root, kitti.read_split(val_split), cfg.data.src_offsets,
                                    skip_unreadable=cfg.data.skip_unreadable)
+    calibration = np.mean([s.calib.intrinsics_at(cfg.data.width, cfg.data.height)
+                           for s in train_set.samples], axis=0)
+    cfg = with_calibration(cfg, calibration)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     info = {"data_root": str(data_root), "split": str(split), "val_split": str(val_split or ""),
             "n_train_samples": len(train_set), "n_val_samples": len(val_set) if val_set else 0,
             "baseline_m": float(np.mean([s.baseline_m for s in train_set.samples])),
-            "intrinsics_gt_at_working_resolution": np.mean(
-                [s.calib.intrinsics_at(cfg.data.width, cfg.data.height)
-                 for s in train_set.samples], axis=0).tolist(),
+            "intrinsics_gt_at_working_resolution": calibration.tolist(),
             "steps_per_epoch": int(math.ceil(len(train_set) / cfg.train.batch_size))}
     _atomic_write(run_dir / "data_info.json", json.dumps(info, indent=2))
 

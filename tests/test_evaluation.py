@@ -468,7 +468,7 @@ def test_observability_bound_numeric():
 def test_intrinsics_report():
     gt = np.array([295.8, 489.2, 252.7, 124.9])
     learned = np.array([[297.0, 480.0, 254.0, 126.0], [299.8, 486.2, 255.6, 129.6]])
-    rots = np.array([[0.001, 0.1, 0.0]])        # strong yaw, weak pitch
+    rots = np.tile([[0.001, 0.1, 0.0]], (200, 1))   # 200 pairs: strong yaw, weak pitch
     rep = ev.intrinsics_report(learned, gt, width=512, height=256, rotations=rots)
     assert set(rep) == {"fx", "fy", "x0", "y0"}
     fx = rep["fx"]
@@ -478,16 +478,21 @@ def test_intrinsics_report():
     assert fx["rel_error"] == pytest.approx(2.6 / 295.8)
     bound_fx = 2 * 295.8 ** 2 / (512 ** 2 * 0.1)                        # 6.68 px
     assert fx["bound_px"] == pytest.approx(bound_fx)
-    assert fx["observable"] is True                 # 6.68 < 0.05 * 295.8 = 14.79
+    assert fx["relative_bound"] == pytest.approx(bound_fx / 295.8)
+    assert fx["verdict"] == "determined" and fx["observable"] is True     # 2 % of fx
     assert rep["x0"]["bound_px"] == pytest.approx(bound_fx)
-    assert rep["x0"]["observable"] is True          # 6.68 < 0.05 * 252.7 = 12.64
+    assert rep["x0"]["verdict"] == "determined"    # inherits fx
     bound_fy = 2 * 489.2 ** 2 / (256 ** 2 * 0.001)                      # 7303 px
     assert rep["fy"]["bound_px"] == pytest.approx(bound_fy)
-    assert rep["fy"]["observable"] is False and rep["y0"]["observable"] is False
+    assert rep["fy"]["verdict"] == rep["y0"]["verdict"] == "not determined"    # 15 x fy
+    assert rep["fy"]["observable"] is False
+    # One pair alone carries too little signal, however strong its yaw.
+    one = ev.intrinsics_report(learned, gt, width=512, height=256, rotations=rots[:1])
+    assert one["fx"]["verdict"] == "not determined"
     assert rep["y0"]["learned"] == pytest.approx(127.8)
     single = ev.intrinsics_report(gt, gt)
     assert single["fx"]["rel_error"] == 0.0 and single["fx"]["learned_std"] == 0.0
-    assert single["fx"]["bound_px"] is None and single["fx"]["observable"] is None
+    assert single["fx"]["bound_px"] is None and single["fx"]["verdict"] is None
     rows = ev.intrinsics_rows(rep)
     assert [r["parameter"] for r in rows] == ["fx", "fy", "x0", "y0"]
 

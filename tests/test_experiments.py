@@ -347,8 +347,8 @@ def test_intrinsics_recovery_cameras_start_30_percent_off_and_the_table_reads_th
         assert min(abs(lo - truth), abs(hi - truth)) / truth >= 0.30, name
     row = {"camera": "wide", "steps": 10, "train_s": 120.0,
            **{n: {"initial": 100.0, "learned": 98.0, "gt": 97.0, "rel_error": 1 / 97,
-                  "bound_px": 20.0, "observable": False} for n in R.NAMES}}
+                  "bound_px": 20.0, "verdict": "determined"} for n in R.NAMES}}
     text = R.markdown([row], 300.0)
-    assert "| wide | fx | 100.0 → 98.0 → 97.0 | +3 % | 1.0 % | 20 | no | 10 steps, 2.0 min |" in text
+    assert "| wide | fx | 100.0 → 98.0 → 97.0 | +3 % | 1.0 % | 20 | determined | 10 steps, 2.0 min |" in text
     with pytest.raises(ValueError, match="unknown camera"):
         R.main(["--cameras", "fisheye"])

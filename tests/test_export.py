@@ -135,6 +135,11 @@ def test_infer_writes_depth_trajectory_and_intrinsics(synthetic_root, exported, 
     info = json.loads((out / "intrinsics.json").read_text())
     assert len(info["intrinsics_per_pair"]) == len(frames) - 1
     assert info["intrinsics_mean"]["fx"] > 0
+    # Three training steps determine nothing: the verdict travels with the model, and infer
+    # says that the metric scale rests on an undetermined fx.
+    assert info["observability"]["parameters"]["fx"]["verdict"] == "not determined"
+    assert "fx is not determined" in info["metric_scale_warning"]
+    assert "WARNING: fx is not determined" in r.stderr
     assert (out / "trajectory.png").exists() and len(list((out / "preview").glob("*.jpg"))) == len(frames)
 
 
@@ -159,3 +164,31 @@ def test_infer_unreadable_frame_names_the_file(exported, tmp_path):
     (src / "0001.png").write_bytes(b"\x89PNG not really")
     with pytest.raises(inference.InputError, match="0001.png"):
         inference.run_inference(exported, src, tmp_path / "o")
+
+
+def test_savedmodel_carries_the_runs_observability_verdict(trained_run, exported):
+    """Readable with plain tf.saved_model.load, no project import."""
+    report = json.loads((trained_run / "observability.json").read_text())
+    code = textwrap.dedent(f"""
+        import json, tensorflow as tf
+        m = tf.saved_model.load({str(exported)!r})
+        print(json.dumps({{"mode": m.intrinsics_mode.numpy().decode(),
+                           "obs": json.loads(m.observability_json.numpy())}}))
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    assert got["mode"] == "learned" and got["obs"] == report
+    meta = json.loads((exported / "st_monodepth.json").read_text())
+    assert meta["observability"] == report and meta["intrinsics_mode"] == "learned"
+
+
+def test_export_of_a_run_without_observability_says_it_is_unknown(trained_run, tmp_path):
+    import shutil
+    run = tmp_path / "old_run"
+    shutil.copytree(trained_run, run)
+    (run / "observability.json").unlink()
+    out = export.export_run(run, tmp_path / "model")
+    meta = json.loads((out / "st_monodepth.json").read_text())
+    assert meta["observability"]["parameters"] == {}
+    assert "unknown" in meta["observability"]["warning"]

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from st_monodepth import training
+from st_monodepth import observability, training
 from st_monodepth.config import Config
 from st_monodepth.data import kitti, pipeline
 from st_monodepth.data.synthetic import SyntheticConfig, generate
@@ -70,6 +70,45 @@ def test_short_run_writes_config_metrics_checkpoints(synthetic_root, tmp_path):
         assert all(np.isfinite(r[key]) for r in records), key
     assert tf.train.latest_checkpoint(str(tmp_path / "run" / "checkpoints")).endswith("ckpt-5")
     assert list((tmp_path / "run" / "tensorboard").glob("events.*"))
+    # The self-diagnosis of the intrinsics: logged every step and written at the end.
+    assert all(r["verdict_fx"] in observability.VERDICTS for r in records)
+    report = json.loads((tmp_path / "run" / observability.REPORT_FILE).read_text())
+    assert report == observability.jsonable(result.observability)
+    assert report["intrinsics_mode"] == "learned" and report["step"] == 5
+    assert set(report["parameters"]) == {"fx", "fy", "x0", "y0"}
+    # Five steps of a barely-initialised pose head carry no rotation signal.
+    assert report["parameters"]["fx"]["verdict"] == observability.NOT_DETERMINED
+    assert report["parameters"]["fx"]["n_pairs"] == 5 * cfg.train.batch_size * len(
+        cfg.data.src_offsets)
+
+
+def test_calibrated_mode_trains_pose_and_depth_with_the_calibration(synthetic_root, tmp_path):
+    cfg = tiny_config("model.intrinsics=calibrated")
+    with pytest.raises(ValueError, match="model.calibration"):
+        build_model(cfg.model, cfg.data.height, cfg.data.width)
+    ds = kitti.RawDataset(synthetic_root / "raw",
+                          kitti.read_split(synthetic_root / "splits" / "train_files.txt"),
+                          cfg.data.src_offsets)
+    calib = np.mean([s.calib.intrinsics_at(cfg.data.width, cfg.data.height)
+                     for s in ds.samples], axis=0)
+    given = cfg
+    cfg = training.with_calibration(cfg, calib)
+    assert given.model.calibration == () and len(cfg.model.calibration) == 4
+    trainer = _trainer(cfg, synthetic_root, tmp_path / "run")
+    assert trainer.model.parameter_groups()["intrinsics"] == []
+    before = [v.numpy().copy() for v in trainer.model.trainable_variables]
+    result = trainer.fit(steps=3, progress=False)
+    np.testing.assert_allclose(result.intrinsics_mean, calib, rtol=1e-5)
+    moved = [not np.allclose(a, v.numpy()) for a, v in zip(before, trainer.model.trainable_variables)]
+    assert any(moved)
+    assert result.observability["parameters"]["fx"]["verdict"] == observability.CALIBRATED
+    model, loaded_cfg, intr = training.load_trained_model(tmp_path / "run")
+    assert loaded_cfg.model.calibration == cfg.model.calibration
+    np.testing.assert_allclose(intr, calib, rtol=1e-5)
+    img = tf.zeros([1, cfg.data.height * 2, cfg.data.width * 2, 3])
+    out = model.motion(tf.image.resize(img, [cfg.data.height, cfg.data.width]),
+                       tf.image.resize(img, [cfg.data.height, cfg.data.width]))
+    np.testing.assert_allclose(out["intrinsics"].numpy()[0], calib, rtol=1e-5)
 
 
 def test_resume_is_exact(synthetic_root, tmp_path):

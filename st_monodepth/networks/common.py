@@ -7,6 +7,7 @@ import numpy as np
 from ..config import ModelConfig, scaled_widths
 
 ARCHS = ("combined", "separate")
+INTRINSICS_MODES = ("learned", "calibrated")   # model.intrinsics
 MOTION_FEATURES = ("flatten", "gap")
 
 
@@ -35,6 +36,14 @@ def validate(cfg: ModelConfig, height: int | None, width: int | None) -> None:
                            ("init_y0_range", cfg.init_y0_range)):
         if not lo <= hi:
             raise ValueError(f"model.{name}={(lo, hi)} must satisfy low <= high")
+    if cfg.intrinsics not in INTRINSICS_MODES:
+        raise ValueError(f"model.intrinsics must be one of {INTRINSICS_MODES}, got "
+                         f"{cfg.intrinsics!r}")
+    if cfg.intrinsics == "calibrated" and (len(cfg.calibration) != 4
+                                           or min(cfg.calibration[:2]) <= 0):
+        raise ValueError("model.intrinsics=calibrated needs model.calibration = (fx/W, fy/H, "
+                         "x0/W, y0/H) with positive focal lengths (the trainer sets it from the "
+                         f"dataset's calibration), got {tuple(cfg.calibration)}")
     factor = 2 ** n
     for name, size in (("height", height), ("width", width)):
         if size is not None and (int(size) <= 0 or int(size) % factor != 0):

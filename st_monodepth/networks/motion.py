@@ -105,3 +105,33 @@ class PixelIntrinsics(keras.layers.Layer):
         focal = tf.math.softplus(raw[:, :2]) * size
         centre = (0.5 + raw[:, 2:]) * size
         return tf.concat([focal, centre], axis=-1)
+
+
+@keras.saving.register_keras_serializable(package="st_monodepth")
+class CalibratedIntrinsics(keras.layers.Layer):
+    """``model.intrinsics=calibrated``: the calibration instead of the intrinsics group.
+
+    ``call(features [N, D], image [M, H, W, C])`` -> ``[N, 4]`` float32 ``(fx, fy, x0, y0)``
+    in pixels of the image, from ``fractions`` = ``(fx/W, fy/H, x0/W, y0/H)`` of the rig's
+    calibration, so it follows the input size exactly as :class:`PixelIntrinsics` does.
+    """
+
+    def __init__(self, fractions, **kwargs):
+        kwargs.setdefault("dtype", "float32")
+        super().__init__(**kwargs)
+        self.fractions = tuple(float(v) for v in fractions)
+        if len(self.fractions) != 4 or min(self.fractions[:2]) <= 0:
+            raise ValueError(f"calibration fractions must be (fx/W, fy/H, x0/W, y0/H) with "
+                             f"positive focal lengths, got {self.fractions}")
+
+    def compute_output_spec(self, features, image):
+        return keras.KerasTensor((features.shape[0], 4), dtype="float32")
+
+    def call(self, features, image):
+        shape = tf.shape(image)
+        size = tf.cast(tf.stack([shape[2], shape[1], shape[2], shape[1]]), tf.float32)
+        k = tf.constant(self.fractions, tf.float32) * size
+        return tf.tile(k[None], [tf.shape(features)[0], 1])
+
+    def get_config(self):
+        return {**super().get_config(), "fractions": list(self.fractions)}

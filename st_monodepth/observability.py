@@ -1,0 +1,256 @@
+"""Whether the footage determines the intrinsics: eq. 9's bound and one calibrated verdict.
+
+The temporal loss only sees the focal lengths through the rotation-induced flow: a focal error
+``δf`` moves a pixel at the image border by about ``δf w² r / (2 f²)`` pixels for a rotation
+``r`` (eq. 9 of the paper, per pair). Translation-induced flow scales with depth, which the
+network predicts freely, so it carries no focal information of its own; the principal point
+(x0, y0) has no bound in the paper and inherits the focal length of the same axis.
+
+Eq. 9 read literally (a one-pixel border shift for one pair) is far too pessimistic: the loss
+averages over thousands of pixels and hundreds of pairs. :func:`verdict` therefore compares the
+bound, relative to the focal length, with thresholds calibrated on runs of this project
+(``docs/observability.md`` lists them):
+
+=====================  ==================  ===============================================
+run                    bound / fx (RMS)    what was learned
+=====================  ==================  ===============================================
+synthetic wide camera  0.19                fx to 4.9 % (0.4 % at 2500 steps)
+synthetic KITTI-like   0.23                fx to 2.4 %
+``make demo``          0.24                fx to 1.9 %
+synthetic narrow       0.54                fx 51 % off (started below the truth)
+genuine KITTI drive    2.25                fx did not move (+31 %)
+any fy of these        14 - 110            fy 38 - 80 % off
+=====================  ==================  ===============================================
+
+hence *determined* up to 0.5 (above every run that learned, below the narrow camera),
+*weakly determined* up to 1.5 (below the genuine drive that did not move) and *not
+determined* beyond. A verdict also needs enough pairs that carry the signal on their own (a
+per-pair bound below the focal length itself): a handful of sharp turns in long straight
+footage is not "footage that turns".
+
+Units: focal lengths and bounds in pixels at the image size ``width x height`` (pixels);
+rotations in radians (axis-angle, camera frame: x right, y down, z forward, so ``r_y`` is the
+yaw and ``r_x`` the pitch).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Sequence
+
+import numpy as np
+
+REPORT_FILE = "observability.json"   # in the run folder, written when training ends
+
+DETERMINED = "determined"
+WEAKLY_DETERMINED = "weakly determined"
+NOT_DETERMINED = "not determined"
+CALIBRATED = "calibrated"          # K taken from the calibration, nothing to determine
+VERDICTS = (DETERMINED, WEAKLY_DETERMINED, NOT_DETERMINED, CALIBRATED)
+
+# Thresholds on bound / focal length (RMS aggregation); see the module docstring.
+DETERMINED_BELOW = 0.5
+WEAKLY_BELOW = 1.5
+# Pairs whose own bound is below the focal length (|r| >= 2 f / size²) needed for each verdict.
+MIN_INFORMATIVE_PAIRS = {DETERMINED: 100, WEAKLY_DETERMINED: 10}
+
+# Which focal length and rotation axis each parameter's verdict rests on: (focal, axis index
+# in the axis-angle vector, image size it is divided by).
+_SOURCES = {"fx": ("fx", 1, "width"), "fy": ("fy", 0, "height"),
+            "x0": ("fx", 1, "width"), "y0": ("fy", 0, "height")}
+
+
+def weakest(verdicts: Sequence[str]) -> str:
+    """The least determined of several verdicts (e.g. one per drive)."""
+    order = (NOT_DETERMINED, WEAKLY_DETERMINED, DETERMINED, CALIBRATED)
+    return min(verdicts, key=order.index)
+
+
+def focal_bound(f: float, size: float, r: float) -> float:
+    """Eq. 9: ``δf < 2 f² / (size² r)`` pixels; ``inf`` for no rotation (f undetermined)."""
+    return 2.0 * f ** 2 / (size ** 2 * r) if r > 1e-15 else math.inf
+
+
+def informative_rotation(f: float, size: float) -> float:
+    """The rotation (rad) above which one pair bounds the focal error below ``f`` itself."""
+    return 2.0 * f / size ** 2
+
+
+def verdict(relative_bound: float, informative_pairs: int | None = None) -> str:
+    """The verdict for a focal length whose eq. 9 bound is ``relative_bound`` x its value.
+
+    ``informative_pairs`` (pairs that each carry the rotation signal, see
+    :func:`informative_rotation`) caps the verdict when given; None skips that check.
+    """
+    if not math.isfinite(relative_bound) or relative_bound < 0:
+        return NOT_DETERMINED
+    enough = lambda level: (informative_pairs is None
+                            or informative_pairs >= MIN_INFORMATIVE_PAIRS[level])
+    if relative_bound <= DETERMINED_BELOW and enough(DETERMINED):
+        return DETERMINED
+    if relative_bound <= WEAKLY_BELOW and enough(WEAKLY_DETERMINED):
+        return WEAKLY_DETERMINED
+    return NOT_DETERMINED
+
+
+def diagnose(intrinsics: Sequence[float], width: float, height: float,
+             rms_rotation: Sequence[float], n_pairs: int,
+             informative_pairs: Sequence[int] | None = None) -> dict[str, dict[str, Any]]:
+    """Bound and verdict per parameter from aggregated rotations.
+
+    Args:
+        intrinsics: ``(fx, fy, x0, y0)`` pixels at ``width x height`` (learned ones for a
+            self-diagnosis, the calibration for a check against ground truth).
+        rms_rotation: ``(r_x, r_y)`` RMS pitch and yaw over the pairs, rad.
+        n_pairs: pairs the RMS is over.
+        informative_pairs: ``(n_x, n_y)`` pairs whose pitch / yaw alone is informative for
+            fy / fx (:func:`informative_rotation`); None to skip that check.
+
+    Returns:
+        ``{"fx"|"fy"|"x0"|"y0": {bound_px, relative_bound, r_rad, informative_pairs,
+        n_pairs, verdict, rests_on}}``; ``relative_bound`` is the focal bound over the focal
+        length for every parameter (the principal point inherits its axis's focal verdict).
+    """
+    k = dict(zip(("fx", "fy", "x0", "y0"), (float(v) for v in intrinsics)))
+    sizes = {"width": float(width), "height": float(height)}
+    out: dict[str, dict[str, Any]] = {}
+    for name, (focal, axis, size_name) in _SOURCES.items():
+        f, size, r = k[focal], sizes[size_name], float(rms_rotation[axis])
+        bound = focal_bound(f, size, r)
+        rel = bound / abs(f) if f else math.inf
+        n_inf = None if informative_pairs is None else int(informative_pairs[axis])
+        out[name] = {"bound_px": bound, "relative_bound": rel, "r_rad": r,
+                     "informative_pairs": n_inf, "n_pairs": int(n_pairs),
+                     "verdict": verdict(rel, n_inf), "rests_on": focal}
+    return out
+
+
+def diagnose_rotations(intrinsics: Sequence[float], width: float, height: float,
+                       rotations: np.ndarray) -> dict[str, dict[str, Any]]:
+    """:func:`diagnose` from per-pair ``[M, 3]`` axis-angle rotations (rad)."""
+    r = np.asarray(rotations, dtype=np.float64).reshape(-1, 3)
+    if r.shape[0] == 0:
+        raise ValueError("no rotations given")
+    fx, fy = float(intrinsics[0]), float(intrinsics[1])
+    rms = np.sqrt(np.mean(r[:, :2] ** 2, axis=0))                  # (r_x, r_y)
+    n_x = int(np.sum(np.abs(r[:, 0]) >= informative_rotation(fy, height)))
+    n_y = int(np.sum(np.abs(r[:, 1]) >= informative_rotation(fx, width)))
+    return diagnose(intrinsics, width, height, rms, r.shape[0], (n_x, n_y))
+
+
+def calibrated_report(intrinsics: Sequence[float]) -> dict[str, dict[str, Any]]:
+    """The report of a run whose K comes from the calibration (``model.intrinsics=calibrated``)."""
+    return {name: {"bound_px": None, "relative_bound": None, "r_rad": None,
+                   "informative_pairs": None, "n_pairs": 0, "verdict": CALIBRATED,
+                   "rests_on": "calibration", "value": float(v)}
+            for name, v in zip(("fx", "fy", "x0", "y0"), intrinsics)}
+
+
+def metric_scale_warning(report: dict[str, dict[str, Any]]) -> str | None:
+    """A one-line warning when metric depth rests on an fx the footage did not determine."""
+    v = report.get("fx", {}).get("verdict")
+    if v in (DETERMINED, CALIBRATED, None):
+        return None
+    rel = report["fx"].get("relative_bound")
+    detail = f" (eq. 9 bound {rel:.0%} of fx)" if rel is not None and math.isfinite(rel) else ""
+    return (f"fx is {v} by the training footage{detail}: metric depth and translation "
+            "(z = B fx / d) may carry the same relative error as fx. Train on footage with "
+            "turns, or use model.intrinsics=calibrated with the rig's calibration.")
+
+
+THRESHOLDS_TEXT = (f"determined: eq. 9 bound <= {DETERMINED_BELOW:g} x the focal length and >= "
+                   f"{MIN_INFORMATIVE_PAIRS[DETERMINED]} informative pairs; weakly determined: "
+                   f"<= {WEAKLY_BELOW:g} x and >= {MIN_INFORMATIVE_PAIRS[WEAKLY_DETERMINED]} "
+                   "pairs; not determined otherwise (calibrated on this project's runs, "
+                   "docs/observability.md)")
+
+
+class SelfDiagnosis:
+    """The trainer's running view of the rotation signal, from the *predicted* rotations.
+
+    Keeps running means of the per-step mean-square pitch and yaw and of the fraction of
+    informative pairs over about the last ``window_steps`` steps (a mean while fewer steps
+    have passed, an exponential average after), so the verdict reflects what the pose head
+    predicts now, not its silent first steps. ``pairs_per_step``: global batch x sources.
+    """
+
+    FIELDS = ("rotation_x_ms", "rotation_y_ms", "rotation_x_informative",
+              "rotation_y_informative")
+
+    def __init__(self, window_steps: int, pairs_per_step: int, width: int, height: int):
+        if window_steps < 1:
+            raise ValueError(f"train.observability_window must be >= 1, got {window_steps}")
+        self.window, self.pairs_per_step = int(window_steps), int(pairs_per_step)
+        self.width, self.height = int(width), int(height)
+        self.values = dict.fromkeys(self.FIELDS, 0.0)
+        self.steps = 0
+
+    def update(self, step: int, stats: dict[str, float]) -> None:
+        """``stats``: this step's values of :attr:`FIELDS` (the train step's terms)."""
+        self.steps = int(step)
+        k = min(max(self.steps, 1), self.window)
+        for name in self.FIELDS:
+            self.values[name] += (float(stats[name]) - self.values[name]) / k
+
+    def n_pairs(self) -> int:
+        return min(self.steps, self.window) * self.pairs_per_step
+
+    def report(self, intrinsics: Sequence[float]) -> dict[str, dict[str, Any]]:
+        """:func:`diagnose` with the current learned ``intrinsics`` (pixels)."""
+        n = self.n_pairs()
+        rms = (math.sqrt(self.values["rotation_x_ms"]), math.sqrt(self.values["rotation_y_ms"]))
+        informative = (round(self.values["rotation_x_informative"] * n),
+                       round(self.values["rotation_y_informative"] * n))
+        return diagnose(intrinsics, self.width, self.height, rms, n, informative)
+
+    def record(self, intrinsics: Sequence[float]) -> dict[str, Any]:
+        """Flat fields for ``metrics.jsonl`` (an infinite bound is logged as None)."""
+        rep = self.report(intrinsics)
+        finite = lambda v: v if v is not None and math.isfinite(v) else None
+        rec: dict[str, Any] = {f"{k}_recent": v for k, v in self.values.items()}
+        for name in ("fx", "fy"):
+            rec[f"bound_{name}_px"] = finite(rep[name]["bound_px"])
+            rec[f"bound_{name}_rel"] = finite(rep[name]["relative_bound"])
+            rec[f"verdict_{name}"] = rep[name]["verdict"]
+        return rec
+
+    def restore(self, record: dict[str, Any], step: int) -> None:
+        """Continue from the last ``metrics.jsonl`` record of a resumed run."""
+        for name in self.FIELDS:
+            if f"{name}_recent" in record:
+                self.values[name] = float(record[f"{name}_recent"])
+        self.steps = int(step)
+
+
+def jsonable(value: Any) -> Any:
+    """``value`` with non-finite floats as None (strict JSON has no Infinity)."""
+    if isinstance(value, dict):
+        return {k: jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def summary_lines(report: dict[str, Any]) -> list[str]:
+    """Human-readable lines for an ``observability.json`` report (train/infer CLIs)."""
+    params = report.get("parameters", {})
+    lines = [f"intrinsics ({report.get('intrinsics_mode', 'learned')}): "
+             + ", ".join(f"{name} {p['verdict']}" + (
+                 f" (bound {p['relative_bound']:.0%})" if p.get("relative_bound") is not None
+                 and math.isfinite(p["relative_bound"]) and name in ("fx", "fy") else "")
+                 for name, p in params.items())]
+    if report.get("warning"):
+        lines.append("WARNING: " + report["warning"])
+    return lines
+
+
+def unknown_observability(mode: str = "learned") -> dict[str, Any]:
+    """The report of an export whose run has no ``observability.json`` (an older run)."""
+    if mode == "calibrated":
+        return {"intrinsics_mode": mode, "parameters": {}, "warning": None}
+    return {"intrinsics_mode": mode, "parameters": {},
+            "warning": "the training run has no observability.json (it predates the "
+                       "self-diagnosis): whether its footage determined fx is unknown"}

@@ -1,0 +1,99 @@
+"""The intrinsics verdict: eq. 9's bound, the calibrated thresholds, the trainer's running
+self-diagnosis, and the metric-scale warning."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from st_monodepth import observability as obs
+
+W, H = 256, 64
+K = (150.0, 120.0, 128.0, 32.0)          # fx, fy, x0, y0 pixels at W x H
+
+
+def _rotations(n, yaw_rms, pitch_rms, seed=0):
+    rng = np.random.default_rng(seed)
+    r = np.zeros((n, 3))
+    # Unit-RMS signs times the wanted RMS: the aggregated value is exact.
+    r[:, 0] = pitch_rms * rng.choice([-1.0, 1.0], n)
+    r[:, 1] = yaw_rms * rng.choice([-1.0, 1.0], n)
+    return r
+
+
+def test_bound_is_eq_9_and_infinite_without_rotation():
+    assert obs.focal_bound(150.0, 256.0, 0.02) == pytest.approx(2 * 150 ** 2 / (256 ** 2 * 0.02))
+    assert math.isinf(obs.focal_bound(150.0, 256.0, 0.0))
+    # One pair alone bounds the error below f itself exactly at 2 f / size^2.
+    r = obs.informative_rotation(150.0, 256.0)
+    assert obs.focal_bound(150.0, 256.0, r) == pytest.approx(150.0)
+
+
+@pytest.mark.parametrize("rel, pairs, want", [
+    (0.24, 1000, obs.DETERMINED),          # the demo: fx learned to 1.9 %
+    (0.19, 1000, obs.DETERMINED),          # the wide camera
+    (0.54, 1000, obs.WEAKLY_DETERMINED),   # the narrow camera: fx 51 % off
+    (2.25, 1000, obs.NOT_DETERMINED),      # the genuine KITTI drive: fx did not move
+    (17.7, 1000, obs.NOT_DETERMINED),      # any fy of these runs
+    (0.24, 40, obs.WEAKLY_DETERMINED),     # too few pairs carry the signal
+    (0.24, 3, obs.NOT_DETERMINED),
+    (math.inf, 1000, obs.NOT_DETERMINED),
+])
+def test_verdict_on_the_calibration_runs(rel, pairs, want):
+    assert obs.verdict(rel, pairs) == want
+
+
+def test_diagnose_turning_and_straight_footage():
+    turning = obs.diagnose_rotations(K, W, H, _rotations(800, yaw_rms=0.02, pitch_rms=0.002))
+    assert turning["fx"]["verdict"] == obs.DETERMINED
+    assert turning["fx"]["bound_px"] == pytest.approx(2 * 150 ** 2 / (W ** 2 * 0.02))
+    assert turning["fx"]["informative_pairs"] == 800
+    assert turning["x0"]["verdict"] == obs.DETERMINED and turning["x0"]["rests_on"] == "fx"
+    # fy: 2 fy^2 / (H^2 r_x) = 7 fy at 0.002 rad of pitch.
+    assert turning["fy"]["verdict"] == obs.NOT_DETERMINED
+    assert turning["y0"]["verdict"] == obs.NOT_DETERMINED
+    straight = obs.diagnose_rotations(K, W, H, _rotations(800, yaw_rms=0.001, pitch_rms=0.001))
+    assert straight["fx"]["verdict"] == obs.NOT_DETERMINED
+    assert straight["fx"]["relative_bound"] > 2
+
+
+def test_self_diagnosis_running_mean_and_restore():
+    d = obs.SelfDiagnosis(window_steps=10, pairs_per_step=4, width=W, height=H)
+    for step in range(1, 31):
+        d.update(step, {"rotation_x_ms": 0.002 ** 2, "rotation_y_ms": 0.02 ** 2,
+                        "rotation_x_informative": 0.0, "rotation_y_informative": 1.0})
+    assert d.n_pairs() == 40
+    rep = d.report(K)
+    assert rep["fx"]["r_rad"] == pytest.approx(0.02)
+    assert rep["fx"]["informative_pairs"] == 40
+    # 40 informative pairs are too few for "determined" (MIN_INFORMATIVE_PAIRS).
+    assert rep["fx"]["verdict"] == obs.WEAKLY_DETERMINED
+    rec = d.record(K)
+    assert rec["verdict_fx"] == obs.WEAKLY_DETERMINED and rec["bound_fy_px"] > 0
+    resumed = obs.SelfDiagnosis(window_steps=10, pairs_per_step=4, width=W, height=H)
+    resumed.restore(rec, 30)
+    assert resumed.report(K) == rep
+    with pytest.raises(ValueError, match="observability_window"):
+        obs.SelfDiagnosis(0, 4, W, H)
+
+
+def test_self_diagnosis_with_no_rotation_logs_none_not_infinity():
+    d = obs.SelfDiagnosis(window_steps=5, pairs_per_step=2, width=W, height=H)
+    d.update(1, dict.fromkeys(obs.SelfDiagnosis.FIELDS, 0.0))
+    rec = d.record(K)
+    assert rec["bound_fx_px"] is None and rec["verdict_fx"] == obs.NOT_DETERMINED
+
+
+def test_warning_only_when_fx_is_not_determined():
+    good = obs.diagnose_rotations(K, W, H, _rotations(800, 0.02, 0.002))
+    bad = obs.diagnose_rotations(K, W, H, _rotations(800, 0.001, 0.001))
+    assert obs.metric_scale_warning(good) is None
+    assert obs.metric_scale_warning(obs.calibrated_report(K)) is None
+    msg = obs.metric_scale_warning(bad)
+    assert "not determined" in msg and "calibrated" in msg
+
+
+def test_jsonable_drops_infinities():
+    assert obs.jsonable({"a": [math.inf, 1.0], "b": np.float32(2.0)}) == {"a": [None, 1.0],
+                                                                           "b": 2.0}
