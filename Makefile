@@ -13,7 +13,7 @@ KITTI_ODOM ?=
 RUN ?=
 PYTEST_ARGS ?=
 
-.PHONY: install test test-all demo bench bench-quick table1 table2 intrinsics-study intrinsics-recovery loss-curves figures experiments clean
+.PHONY: install test test-all demo bench bench-quick table1 table2 intrinsics-study intrinsics-recovery observability-check loss-curves figures experiments clean
 
 $(STAMP): setup.cfg pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -52,6 +52,11 @@ table2: $(STAMP)
 
 intrinsics-study: $(STAMP)
 	$(PY) experiments/intrinsics_study.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW))
+
+## The intrinsics verdict against what was learned: turning vs straight synthetic footage,
+## cpu preset (results/observability_check.md).
+observability-check: $(STAMP)
+	$(PY) experiments/observability_check.py --out results
 
 ## Three synthetic cameras (KITTI-like, wide, narrow), each trained from intrinsics >= 30 %
 ## off: initial -> learned -> truth (results/intrinsics_recovery.md).

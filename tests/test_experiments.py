@@ -352,3 +352,30 @@ def test_intrinsics_recovery_cameras_start_30_percent_off_and_the_table_reads_th
     assert "| wide | fx | 100.0 → 98.0 → 97.0 | +3 % | 1.0 % | 20 | determined | 10 steps, 2.0 min |" in text
     with pytest.raises(ValueError, match="unknown camera"):
         R.main(["--cameras", "fisheye"])
+
+
+def test_observability_check_judges_verdicts_against_what_was_learned():
+    import observability_check as O
+    row = lambda learned, truth, verdict: {
+        "learned": learned, "truth": truth, "rel_error": (learned - truth) / truth,
+        "self_verdict": verdict, "self_bound_px": 30.0, "self_relative_bound": 0.2,
+        "self_informative_pairs": 300, "gt_verdict": verdict, "gt_bound_px": 31.0,
+        "gt_relative_bound": 0.21, "bound_ratio": 30 / 31,
+        "determined_is_right": (abs(learned - truth) / truth <= O.DETERMINED_WITHIN
+                                if verdict == "determined" else None),
+        "far_off_not_determined": (verdict != "determined"
+                                   if abs(learned - truth) / truth > O.FAR_OFF else None)}
+    run = {"steps": 1800, "train_s": 700.0, "reused": False}
+    good = [{"footage": "turning", "params": {"fx": row(145.0, 148.7, "determined"),
+                                             "fy": row(30.0, 123.0, "not determined")}, **run},
+            {"footage": "straight", "params": {"fx": row(175.0, 148.7, "not determined")},
+             **run}]
+    assert all(ok for _, ok in O.checks(good))
+    # A verdict of "determined" on an fx that ended 18 % off fails two checks.
+    bad = [{"footage": "straight", "params": {"fx": row(175.0, 148.7, "determined")}}]
+    failed = [name for name, ok in O.checks(bad) if not ok]
+    assert failed == ["straight: fx not determined",
+                      "straight: fx called determined, within 5 %",
+                      "straight: fx ends > 10 % off, not called determined"]
+    text = O.markdown(good, O.checks(good), 60.0)
+    assert "| turning | fx | 145.0 → 148.7 | -2.5 % | determined (0.20, 300) |" in text

@@ -54,7 +54,8 @@ def parse_args(argv=None):
     k.add_argument("--data", required=True, help="KITTI raw root")
     k.add_argument("--split", required=True)
     k.add_argument("--gt-poses", help="KITTI-format camera poses of the split's drive, for the "
-                                      "bound (default: <data>/../gt/<drive>/poses.txt if present)")
+                                      "bound (default: <data>/../gt/<drive>/poses.txt of every "
+                                      "drive of the split, if all are present)")
     k.add_argument("--max-pairs", type=int)
 
     t = sub.add_parser("trajectory", help="evaluate a KITTI- or TUM-format trajectory pair")
@@ -86,6 +87,7 @@ def _emit(result, args, protocol_lines):
 
 def main(argv=None):
     args = parse_args(argv)
+    import numpy as np
     from st_monodepth import evaluation, protocols
     from st_monodepth.data import kitti
 
@@ -103,7 +105,6 @@ def main(argv=None):
             r = protocols.train_mean_depth(args.data, kitti.read_split(args.train_split), entries,
                                            corrected_gt=args.corrected_gt)
         elif args.predictions:
-            import numpy as np
             preds = np.load(args.predictions, allow_pickle=False)
             if len(preds) != len(entries):
                 raise ValueError(f"{args.predictions} holds {len(preds)} depth maps for "
@@ -131,13 +132,13 @@ def main(argv=None):
     rotations = None
     gt_poses = Path(args.gt_poses) if args.gt_poses else None
     drives = sorted({e.drive for e in entries})
-    if gt_poses is None and len(drives) == 1:
-        candidate = Path(args.data).parent / "gt" / drives[0] / "poses.txt"
-        gt_poses = candidate if candidate.exists() else None
-    if gt_poses is not None:
-        poses = kitti.read_poses(gt_poses)
-        rel = evaluation.relative_poses_from_absolute(poses)
-        rotations = rel[:, :3, :3]
+    pose_files = [gt_poses] if gt_poses is not None else [
+        Path(args.data).parent / "gt" / drive / "poses.txt" for drive in drives]
+    if gt_poses is not None or all(f.exists() for f in pose_files):
+        # The bound is over the footage's rotations: every drive's frame-to-frame pairs.
+        rotations = np.concatenate([
+            evaluation.relative_poses_from_absolute(kitti.read_poses(f))[:, :3, :3]
+            for f in pose_files])
     r = protocols.evaluate_intrinsics(pred, meta, args.data, entries, gt_rotations=rotations,
                                       max_pairs=args.max_pairs)
     return _emit(r, args, [f"learned intrinsics: mean over {r['n_pairs']} (t, t-1) pairs, pixels "
