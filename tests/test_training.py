@@ -109,6 +109,15 @@ def test_calibrated_mode_trains_pose_and_depth_with_the_calibration(synthetic_ro
     out = model.motion(tf.image.resize(img, [cfg.data.height, cfg.data.width]),
                        tf.image.resize(img, [cfg.data.height, cfg.data.width]))
     np.testing.assert_allclose(out["intrinsics"].numpy()[0], calib, rtol=1e-5)
+    # Export stores the calibration as the camera metric depth uses, and says where K is from.
+    from st_monodepth import export
+    (tmp_path / "run" / "data_info.json").write_text(json.dumps({"baseline_m": 0.54}))
+    saved = export.export_run(tmp_path / "run", tmp_path / "model")
+    meta = json.loads((saved / "st_monodepth.json").read_text())
+    np.testing.assert_allclose(meta["intrinsics_train"], calib, rtol=1e-5)
+    assert meta["intrinsics_mode"] == "calibrated"
+    assert meta["observability"]["parameters"]["fx"]["verdict"] == observability.CALIBRATED
+    assert meta["observability"]["warning"] is None
 
 
 def test_resume_is_exact(synthetic_root, tmp_path):
