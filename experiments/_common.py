@@ -146,7 +146,8 @@ def train_mean_row(dataset_root: str | os.PathLike, train_entries, test_entries,
     depth range. The result's ``gt_source`` says which was used.
     """
     import numpy as np
-    from st_monodepth import evaluation, protocols
+    from st_monodepth import evaluation
+    from st_monodepth.evaluation import protocols
     from st_monodepth.data import kitti
     from st_monodepth.data.synthetic import DEPTH_PNG_SCALE
     root = Path(dataset_root)
@@ -587,7 +588,8 @@ def intrinsics_on_test_drives(dataset_root: Path, predictor, meta: dict, test_en
     determined of the drives' verdicts (:mod:`st_monodepth.observability`).
     """
     import numpy as np
-    from st_monodepth import evaluation, observability, protocols
+    from st_monodepth import evaluation, observability
+    from st_monodepth.evaluation import protocols
     from st_monodepth.data import kitti
     dataset_root = Path(dataset_root)
     per_drive = {}

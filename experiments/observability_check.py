@@ -64,7 +64,8 @@ def footage_dataset(name: str, data_root: Path) -> Path:
 def check_footage(name: str, args) -> dict:
     import json
     import numpy as np
-    from st_monodepth import evaluation, protocols
+    from st_monodepth import evaluation
+    from st_monodepth.evaluation import protocols
     from st_monodepth.config import Config
     from st_monodepth.data import kitti
     from st_monodepth.export import export_run, load_predictor
