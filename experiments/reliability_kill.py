@@ -25,6 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import reliability_runs as R  # noqa: E402
+from st_monodepth.rundir import RunDir  # noqa: E402
 
 PHASES = ("step", "checkpoint", "metrics", "export")
 
@@ -135,15 +136,15 @@ def _metrics_state(run: Path) -> tuple[list[int], bool]:
 
 def _newest_complete(run: Path) -> int:
     from st_monodepth.checkpoints import checkpoint_prefixes
-    bad = set(p.split(":")[0] for p in R.checkpoint_problems(run / "checkpoints"))
-    good = [p for p in checkpoint_prefixes(run / "checkpoints") if p not in bad]
+    bad = set(p.split(":")[0] for p in R.checkpoint_problems(RunDir(run).checkpoints))
+    good = [p for p in checkpoint_prefixes(RunDir(run).checkpoints) if p not in bad]
     return int(good[-1].rsplit("-", 1)[1]) if good else 0
 
 
 def _final_weights(run: Path) -> dict:
     import tensorflow as tf
     from st_monodepth.checkpoints import checkpoint_prefixes
-    reader = tf.train.load_checkpoint(checkpoint_prefixes(run / "checkpoints")[-1])
+    reader = tf.train.load_checkpoint(checkpoint_prefixes(RunDir(run).checkpoints)[-1])
     return {k: reader.get_tensor(k) for k in reader.get_variable_to_shape_map()
             if k.startswith("model/") or k.startswith("optimizer")}
 
@@ -165,7 +166,7 @@ def check_kills(work: Path, data: Path, kills: int = 24, steps: int = 60, seed: 
         events = _last_lines(run.parent / f"{run.name}.events.jsonl")
         resumes = _last_lines(run.parent / f"{run.name}.resumes.jsonl")
         logged, torn = _metrics_state(run)
-        problems = R.checkpoint_problems(run / "checkpoints")
+        problems = R.checkpoint_problems(RunDir(run).checkpoints)
         resumed_from = resumes[-1]["resumed_from"] if resumes else None
         lost += len(set(range(1, max(logged, default=0) + 1)) - set(logged))
         repeated += len(logged) - len(set(logged))

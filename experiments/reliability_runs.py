@@ -22,6 +22,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from st_monodepth.rundir import RunDir  # noqa: E402
+
 # The smallest network the pipeline accepts at a size the tiny synthetic drives have. Every
 # step logged and a checkpoint every 2 steps, so that a kill or a fault always has a
 # previous checkpoint and a metrics line to damage.
@@ -100,7 +102,7 @@ def _stderr() -> io.StringIO:
 # --------------------------------------------------------------------------------------------
 def _newest(run: Path) -> str:
     from st_monodepth.checkpoints import checkpoint_prefixes
-    return checkpoint_prefixes(run / "checkpoints")[-1]
+    return checkpoint_prefixes(RunDir(run).checkpoints)[-1]
 
 
 def _data_file(prefix: str) -> Path:
@@ -193,7 +195,7 @@ def _all_damaged_via_cli(work: Path, data: Path, base: Path) -> tuple[str, bool,
     shutil.rmtree(run, ignore_errors=True)
     shutil.copytree(base, run)
     from st_monodepth.checkpoints import checkpoint_prefixes
-    for prefix in checkpoint_prefixes(run / "checkpoints"):
+    for prefix in checkpoint_prefixes(RunDir(run).checkpoints):
         _truncate(prefix)
     r = subprocess.run([sys.executable, str(REPO / "tools" / "train.py"), "--data",
                         str(data / "raw"), "--split", str(data / "splits" / "train_files.txt"),
@@ -293,11 +295,11 @@ def check_disk_full(work: Path, data: Path, quick: bool = False) -> dict:
                     filler.unlink()
             left = [p.name for p in run.rglob("*.partial")] + [p.name for p in run.rglob("*.tmp")]
             step = trainer.restore()
-            ok = ("disk full" in said and not checkpoint_problems(run / "checkpoints")
+            ok = ("disk full" in said and not checkpoint_problems(RunDir(run).checkpoints)
                   and trainer.manager.latest_checkpoint == good and not left)
             _case(cases, f"{what} ({how})", ok,
                   f"{said or 'no DiskFullError'}; resumable from step {step}; leftovers {left}")
-            rundir.read_jsonl(run / "metrics.jsonl")             # parses: no torn record
+            rundir.read_jsonl(RunDir(run).metrics)             # parses: no torn record
             trainer.fit(resume=True, steps=step + 2, progress=False)   # space is back
     return _summary(cases)
 
@@ -400,7 +402,7 @@ def check_nonfinite(work: Path, data: Path, quick: bool = False) -> dict:
                     result = trainer.fit(steps=4, progress=False, log_fn=log_fn)
             except STError as e:
                 said = str(e)
-            bad_ckpt = checkpoint_problems(run / "checkpoints")
+            bad_ckpt = checkpoint_problems(RunDir(run).checkpoints)
             export_said = _try_export(trainer, run)
             skipped = [r["step"] for r in _records(run) if r.get("skipped_nonfinite")]
             if mode == "stop":

@@ -19,6 +19,7 @@ import numpy as np
 
 from . import evaluation
 from .errors import InputError
+from .observability import unknown_observability
 from .predictors import ModelError, open_model
 from .rundir import atomic_write_text, staged_file
 
@@ -198,5 +199,10 @@ def run_inference(model_dir: str | os.PathLike, input_path: str | os.PathLike,
             "intrinsics_per_pair": [dict(zip(("fx", "fy", "x0", "y0"), k)) for k in intrinsics],
             "trajectory": {"kitti": "trajectory_kitti.txt", "tum": "trajectory_tum.txt",
                            "convention": "camera-to-world poses, world = first camera"}})
+    obs = model.meta.get("observability") or unknown_observability(
+        model.meta.get("intrinsics_mode", "learned"))
+    summary["observability"] = obs
+    # Metric depth is B fx / d: say so where the scale rests on an fx the footage left open.
+    summary["metric_scale_warning"] = obs.get("warning")
     atomic_write_text(out / "intrinsics.json", json.dumps(summary, indent=2))
     return summary

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import IO, Any, Iterator
 
 from .errors import DiskFullError, RunDirError, is_disk_full
+from .observability import REPORT_FILE
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
@@ -173,7 +174,7 @@ class RunDir:
 
     @property
     def observability(self) -> Path:
-        return self.path / "observability.json"
+        return self.path / REPORT_FILE
 
     @property
     def tensorboard(self) -> Path:
