@@ -55,7 +55,7 @@ def run_suite(work: Path, kills: int, steps: int, fuzz_cases: int, quick: bool,
             ("damaged_checkpoints", lambda: R.check_damaged_checkpoints(work, data, quick)),
             ("disk_full", lambda: R.check_disk_full(work, data, quick)),
             ("nonfinite", lambda: R.check_nonfinite(work, data, quick)),
-            ("fuzz", lambda: F.check_fuzz(max(1, fuzz_cases // 9))),
+            ("fuzz", lambda: F.check_fuzz(-(-fuzz_cases // F.TARGETS))),
             ("bad_inputs", lambda: I.check_bad_inputs(work))):
         t = time.perf_counter()
         sections[name] = fn()
@@ -84,10 +84,12 @@ def run_suite(work: Path, kills: int, steps: int, fuzz_cases: int, quick: bool,
 
 
 def machine() -> str:
-    from st_monodepth.runtime import cpu_model
     import os
+    from st_monodepth.runtime import cpu_flags, cpu_model
+    simd = "/".join(f.upper() for f in ("avx512f", "avx2") if f in cpu_flags()) or "no AVX2"
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    return f"{cpu_model()}, {os.cpu_count()} cores, {platform.system()}; load {load:.1f} at the end"
+    return (f"{cpu_model()} ({simd}), {os.cpu_count()} cores, {platform.system()}; "
+            f"load average {load:.1f} at the end")
 
 
 def markdown(r: dict) -> str:
@@ -97,7 +99,8 @@ def markdown(r: dict) -> str:
         ("1. kill soak (SIGKILL, then resume)", f"{r['kills_survived']} / {r['kills_tried']}",
          "kills by phase " + ", ".join(f"{k} {v}" for k, v in kill["kills_by_phase"].items())
          + f"; steps lost {r['steps_lost']}, repeated {r['steps_repeated']}; final weights vs "
-           f"an uninterrupted run: max |diff| {w['max_abs_diff']:.3g} over {w['tensors_compared']} tensors"),
+           f"an uninterrupted run (op determinism on): largest absolute difference "
+           f"{w['max_abs_diff']:.3g} over {w['tensors_compared']} weight and optimiser tensors"),
         ("2. damaged checkpoints", f"{r['checkpoints_recovered_or_refused']} / {r['checkpoints_damaged']}",
          "fell back to the previous good checkpoint and said so, or refused naming the files"),
         ("3. disk full", f"{r['disk_full_passed']} / {r['disk_full_tried']}",

@@ -174,12 +174,17 @@ def _targets(tmp: Path):
     ]
 
 
-def check_fuzz(cases_per_target: int, seed: int = 0) -> dict:
+TARGETS = 9   # len(_targets(...)): the parsers fuzzed
+
+
+def check_fuzz(cases_per_target: int) -> dict:
     """Fuzz every target with ``cases_per_target`` generated inputs."""
     tmp = Path(tempfile.mkdtemp(prefix="st_fuzz_"))
     results = []
     try:
-        for name, strategy, check in _targets(tmp):
+        targets = _targets(tmp)
+        assert len(targets) == TARGETS, len(targets)
+        for name, strategy, check in targets:
             tally = Tally(name)
             run = settings(max_examples=cases_per_target, database=None, deadline=None,
                            derandomize=True, suppress_health_check=list(HealthCheck))(
