@@ -11,11 +11,37 @@ import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, get_args, get_origin, get_type_hints
+from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 import yaml
 
 PRESET_DIR = Path(__file__).resolve().parent.parent / "experiments" / "configs"
+
+# The closed sets of names. Each is written once, here; the tuples are what the rest of the
+# package (command-line choices, the bench, validation) imports.
+Arch = Literal["combined", "separate"]
+MotionFeatures = Literal["flatten", "gap"]
+LrSchedule = Literal["constant", "exponential", "step"]
+Precision = Literal["auto", "float32", "mixed_bfloat16"]
+OnNonFinite = Literal["stop", "skip"]
+Strategy = Literal["default", "mirrored", "multiworker"]
+# The model's parameter groups (``STMonoDepth.parameter_groups``): the keys of
+# train.lr_multipliers, lr_start_steps and group_beta_1. "motion_code" (the combined arch's
+# optional 1x1 conv shared by the three FC groups) and "pose_cnn" (separate) exist only when
+# the model has them.
+ParameterGroup = Literal["encoder", "decoder", "pose_cnn", "motion_code", "translation",
+                         "rotation", "intrinsics"]
+ARCHS: tuple[str, ...] = get_args(Arch)
+MOTION_FEATURES: tuple[str, ...] = get_args(MotionFeatures)
+LR_SCHEDULES: tuple[str, ...] = get_args(LrSchedule)
+PRECISIONS: tuple[str, ...] = get_args(Precision)
+ON_NONFINITE: tuple[str, ...] = get_args(OnNonFinite)
+STRATEGIES: tuple[str, ...] = get_args(Strategy)
+PARAMETER_GROUPS: tuple[str, ...] = get_args(ParameterGroup)
+# The order of the predicted intrinsics vector [..., 4] everywhere (docs/design.md,
+# conventions): pixels of the image the vector refers to. Here rather than in geometry.py so
+# that the TensorFlow-free modules (evaluation, predictors, inference) can name them.
+INTRINSICS_NAMES = ("fx", "fy", "x0", "y0")
 
 
 @dataclass
@@ -41,7 +67,7 @@ class DataConfig:
 
 @dataclass
 class ModelConfig:
-    arch: str = "combined"            # "combined" (shared encoder) or "separate" (pose CNN)
+    arch: Arch = "combined"           # "combined" (shared encoder) or "separate" (pose CNN)
     # Encoder widths per block (each block halves the resolution); the decoder mirrors them.
     encoder_widths: tuple[int, ...] = (32, 64, 128, 256, 512, 512, 512)
     encoder_kernels: tuple[int, ...] = (7, 5, 3, 3, 3, 3, 3)
@@ -58,7 +84,7 @@ class ModelConfig:
     # bottleneck's spatial layout (a yaw shifts image content sideways, which a global
     # average nearly erases: the pose head learned no rotation with "gap"); optionally
     # reduced to motion_code_channels by a 1x1 conv first (0 = keep all channels).
-    motion_features: str = "flatten"
+    motion_features: MotionFeatures = "flatten"
     motion_code_channels: int = 0
     pose_cnn_widths: tuple[int, ...] = (16, 32, 64, 128, 256, 256, 256)   # "separate" only
     pose_cnn_kernels: tuple[int, ...] = (7, 5, 3, 3, 3, 3, 3)
@@ -94,27 +120,26 @@ class TrainConfig:
     batch_size: int = 4               # global batch (split across replicas)
     steps: int = 100_000
     learning_rate: float = 1e-3       # paper: 1e-3, "gradually decreased"
-    lr_schedule: str = "exponential"  # "constant", "exponential" or "step"
+    lr_schedule: LrSchedule = "exponential"
     lr_decay_rate: float = 0.5        # exponential: lr * rate ** (step / lr_decay_steps)
     lr_decay_steps: int = 50_000
     warmup_steps: int = 0             # linear warm-up from 0
     beta_1: float = 0.9
     beta_2: float = 0.99
     clip_global_norm: float = 0.0     # 0 = no clipping
-    # Learning-rate multipliers of parameter groups ("encoder", "decoder", "pose_cnn",
-    # "translation", "rotation", "intrinsics"); missing groups use 1.
-    lr_multipliers: dict[str, float] = field(default_factory=dict)
+    # Learning-rate multipliers of parameter groups (PARAMETER_GROUPS); missing groups use 1.
+    lr_multipliers: dict[ParameterGroup, float] = field(default_factory=dict)
     # Steps during which a group is frozen (learning rate 0), e.g. {intrinsics: 800}: the
     # intrinsics only get a useful gradient once the pose head predicts rotation, and drift
     # along the loss's flat directions before that.
-    lr_start_steps: dict[str, int] = field(default_factory=dict)
+    lr_start_steps: dict[ParameterGroup, int] = field(default_factory=dict)
     # Adam's beta_1 per group (missing groups use beta_1). The intrinsics get a gradient whose
     # sign is mostly noise (the focal length's signal is weak, eq. 9); a longer momentum
     # average lets its small mean show through.
-    group_beta_1: dict[str, float] = field(default_factory=dict)
+    group_beta_1: dict[ParameterGroup, float] = field(default_factory=dict)
     # "auto" (bfloat16 where the device has it natively, see runtime.py), "float32" or
     # "mixed_bfloat16".
-    precision: str = "auto"
+    precision: Precision = "auto"
     seed: int = 0
     log_every: int = 50
     image_every: int = 500            # TensorBoard disparity images
@@ -122,8 +147,8 @@ class TrainConfig:
     val_batches: int = 8
     checkpoint_every: int = 1000
     keep_checkpoints: int = 3
-    on_nonfinite: str = "stop"        # "stop" (keep last good checkpoint) or "skip" the batch
-    strategy: str = "default"         # "default", "mirrored" or "multiworker"
+    on_nonfinite: OnNonFinite = "stop"   # "stop" (keep last good checkpoint) or "skip" the batch
+    strategy: Strategy = "default"
     jit_compile: bool = False         # compile the train step with XLA
 
 
@@ -178,11 +203,15 @@ class Config:
     def load(cls, name_or_path: str | os.PathLike) -> "Config":
         """Load a preset name (``paper``, ``cpu``) or a YAML file path."""
         path = resolve_preset(name_or_path)
+        text = path.read_text()
         try:
-            d = yaml.safe_load(path.read_text())
+            d = yaml.safe_load(text)
         except yaml.YAMLError as e:
             raise ConfigError(f"{path}: not valid YAML: {e}") from e
-        return cls.from_dict(d)
+        try:
+            return cls.from_dict(d)
+        except ConfigError as e:
+            raise ConfigError(f"{path}{_line_of(text, str(e))}: {e}") from e
 
     def override(self, assignments: list[str] | tuple[str, ...]) -> "Config":
         """Apply ``section.key=value`` strings in place (value parsed as YAML); returns self."""
@@ -218,6 +247,25 @@ def resolve_preset(name_or_path: str | os.PathLike) -> Path:
     return preset
 
 
+def _line_of(text: str, message: str) -> str:
+    """``:LINE`` of the ``section.key`` a config error names (first quoted or leading
+    ``section.key`` of ``message``) in the YAML ``text``, or "" if it cannot be found."""
+    try:
+        root = yaml.compose(text)
+    except yaml.YAMLError:
+        return ""
+    if not isinstance(root, yaml.MappingNode):
+        return ""
+    for sec_key, sec_value in root.value:
+        if not isinstance(sec_value, yaml.MappingNode):
+            continue
+        for key, _ in sec_value.value:
+            name = f"{sec_key.value}.{key.value}"
+            if message.startswith((name + ":", name + " ", name + ".")) or f"'{name}'" in message:
+                return f":{key.start_mark.line + 1}"
+    return ""
+
+
 def _set_field(section: Any, section_name: str, key: str, value: Any) -> None:
     hints = get_type_hints(type(section))
     if key not in hints:
@@ -237,11 +285,17 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
             if len(value) != len(args):
                 raise ConfigError(f"{where}: expected {len(args)} values, got {value!r}")
             return tuple(_coerce(a, v, where) for a, v in zip(args, value))
+        if origin is Literal:
+            allowed = get_args(tp)
+            if value not in allowed:
+                raise ConfigError(f"{where}: {value!r} is not one of {list(allowed)}")
+            return value
         if origin is dict:
             if not isinstance(value, dict):
                 raise ConfigError(f"{where}: expected a mapping, got {value!r}")
-            _, vt = get_args(tp)
-            return {str(k): _coerce(vt, v, where) for k, v in value.items()}
+            kt, vt = get_args(tp)
+            return {_coerce(kt, str(k), f"{where} key"): _coerce(vt, v, f"{where}.{k}")
+                    for k, v in value.items()}
         if tp is bool:
             if isinstance(value, bool):
                 return value

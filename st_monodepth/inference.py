@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from . import evaluation
+from .config import INTRINSICS_NAMES
 from .predictors import ModelError, open_model
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm")
@@ -162,7 +163,7 @@ def run_inference(model_dir: str | os.PathLike, input_path: str | os.PathLike,
         summary.update({
             "motion": ("skipped: motion needs two frames" if n == 1
                        else f"skipped: {model_dir} has no motion network"),
-            "intrinsics_mean": dict(zip(("fx", "fy", "x0", "y0"), k)),
+            "intrinsics_mean": dict(zip(INTRINSICS_NAMES, k)),
             "intrinsics_source": "learned (the training run's mean), scaled to the input size",
             "intrinsics_per_pair": []})
     else:
@@ -172,9 +173,9 @@ def run_inference(model_dir: str | os.PathLike, input_path: str | os.PathLike,
         plot_trajectory(out / "trajectory.png", poses)
         mean = np.mean(intrinsics, axis=0).tolist()
         summary.update({
-            "intrinsics_mean": dict(zip(("fx", "fy", "x0", "y0"), mean)),
+            "intrinsics_mean": dict(zip(INTRINSICS_NAMES, mean)),
             "intrinsics_source": "the motion network, mean over consecutive pairs",
-            "intrinsics_per_pair": [dict(zip(("fx", "fy", "x0", "y0"), k)) for k in intrinsics],
+            "intrinsics_per_pair": [dict(zip(INTRINSICS_NAMES, k)) for k in intrinsics],
             "trajectory": {"kitti": "trajectory_kitti.txt", "tum": "trajectory_tum.txt",
                            "convention": "camera-to-world poses, world = first camera"}})
     (out / "intrinsics.json").write_text(json.dumps(summary, indent=2))

@@ -41,7 +41,7 @@ import tensorflow as tf
 
 from .accounting import (LayerSpec, architecture_plan, count_parameters, flops_breakdown,
                          forward_gflops, motion_feature_width, profiled_flops)
-from .config import ModelConfig, scaled_widths
+from .config import PARAMETER_GROUPS, ModelConfig, scaled_widths
 from .geometry import rotation_matrix as _rotation_matrix
 from .networks.common import (ARCHS, MOTION_FEATURES, Seeds, he, softplus_inverse, validate,
                               validate_motion)
@@ -51,11 +51,6 @@ from .networks.motion import FCGroup, PixelIntrinsics, PoseCNN
 __all__ = ["STMonoDepth", "build_model", "count_parameters", "forward_gflops",
            "flops_breakdown", "architecture_plan", "motion_feature_width", "profiled_flops",
            "LayerSpec", "ARCHS", "MOTION_FEATURES", "PARAMETER_GROUPS"]
-
-# "motion_code" (the combined arch's optional 1x1 conv shared by the three FC groups) and
-# "pose_cnn" (separate) exist only when the model has them.
-PARAMETER_GROUPS = ("encoder", "decoder", "translation", "rotation", "intrinsics",
-                    "motion_code", "pose_cnn")
 
 
 def _as_list(outputs) -> list:

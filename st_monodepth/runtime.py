@@ -13,8 +13,7 @@ from pathlib import Path
 import keras
 import tensorflow as tf
 
-PRECISIONS = ("auto", "float32", "mixed_bfloat16")
-STRATEGIES = ("default", "mirrored", "multiworker")
+from .config import PRECISIONS, STRATEGIES
 # /proc/cpuinfo flags of the x86 units that run bfloat16 arithmetic natively.
 BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
 # The vector extensions worth reporting next to a speed figure.

@@ -14,6 +14,7 @@ any number of replicas; scale it yourself if you scale the global batch.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -28,13 +29,9 @@ import numpy as np
 import tensorflow as tf
 import keras
 
-from .config import Config, TrainConfig
+from .config import INTRINSICS_NAMES, LR_SCHEDULES, Config, TrainConfig
 from . import losses as losses_lib
 from .runtime import make_strategy, set_precision  # noqa: F401  (re-exported)
-
-PARAMETER_GROUPS = ("encoder", "decoder", "pose_cnn", "motion_code", "translation", "rotation",
-                    "intrinsics")
-INTRINSICS_NAMES = ("fx", "fy", "x0", "y0")
 
 
 class NonFiniteLossError(RuntimeError):
@@ -51,8 +48,8 @@ class LearningRate(keras.optimizers.schedules.LearningRateSchedule):
     def __init__(self, base: float, schedule: str = "constant", decay_rate: float = 0.5,
                  decay_steps: int = 1, warmup_steps: int = 0, multiplier: float = 1.0,
                  start_step: int = 0):
-        if schedule not in ("constant", "exponential", "step"):
-            raise ValueError(f"train.lr_schedule must be constant, exponential or step, got {schedule!r}")
+        if schedule not in LR_SCHEDULES:
+            raise ValueError(f"train.lr_schedule must be one of {LR_SCHEDULES}, got {schedule!r}")
         self.base, self.schedule, self.decay_rate = float(base), schedule, float(decay_rate)
         self.decay_steps, self.warmup_steps = max(1, int(decay_steps)), int(warmup_steps)
         self.multiplier, self.start_step = float(multiplier), int(start_step)
@@ -87,14 +84,9 @@ def make_optimizers(model, t: TrainConfig) -> list[tuple[keras.optimizers.Optimi
     groups.
 
     Adam is invariant to gradient scale, so a per-group learning rate cannot be had by scaling
-    gradients; groups that share a setting share an optimiser instead.
+    gradients; groups that share a setting share an optimiser instead. The group names were
+    checked when the config loaded (``config.ParameterGroup``).
     """
-    for name, mapping in (("lr_multipliers", t.lr_multipliers), ("lr_start_steps", t.lr_start_steps),
-                          ("group_beta_1", t.group_beta_1)):
-        unknown = set(mapping) - set(PARAMETER_GROUPS)
-        if unknown:
-            raise ValueError(f"train.{name} has unknown group(s) {sorted(unknown)}; "
-                             f"groups are {list(PARAMETER_GROUPS)}")
     by_setting: dict[tuple[float, int, float], list] = {}
     groups = model.parameter_groups()
     covered = set()
@@ -559,7 +551,8 @@ def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | 
                         log_fn: Callable[[dict], None] | None = None) -> TrainResult:
     """Train on a KITTI raw root (real, or the synthetic generator's ``DIR/raw``).
 
-    ``epochs`` (if given) sets ``train.steps`` from the split size. Writes
+    ``epochs`` (if given) sets ``train.steps`` from the split size in a copy: ``cfg`` itself
+    is never changed (the run's own ``RUN/config.yaml`` has the steps trained). Writes
     ``RUN/data_info.json`` (root, split, sample count, mean baseline) next to the config.
     """
     from .data import kitti, pipeline
@@ -568,7 +561,8 @@ def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | 
     if len(train_set) == 0:
         raise ValueError(f"split {split} selects no usable training samples under {data_root}")
     if epochs is not None:
-        cfg.train.steps = max(1, int(math.ceil(epochs * len(train_set) / cfg.train.batch_size)))
+        steps = max(1, int(math.ceil(epochs * len(train_set) / cfg.train.batch_size)))
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=steps))
     val_set = None
     if val_split:
         val_set = kitti.RawDataset(data_root, kitti.read_split(val_split), cfg.data.src_offsets,

@@ -1,6 +1,7 @@
 import pytest
 
-from st_monodepth.config import Config, ConfigError, resolve_preset
+from st_monodepth.config import (ARCHS, LR_SCHEDULES, MOTION_FEATURES, ON_NONFINITE, PRECISIONS,
+                                 STRATEGIES, Config, ConfigError, resolve_preset)
 
 
 def test_presets_load_and_differ():
@@ -52,4 +53,43 @@ def test_unknown_section_in_yaml(tmp_path):
     p = tmp_path / "bad.yaml"
     p.write_text("trian:\n  steps: 3\n")
     with pytest.raises(ConfigError, match="unknown config section"):
+        Config.load(p)
+
+
+@pytest.mark.parametrize("key, allowed", [
+    ("model.arch", ARCHS), ("model.motion_features", MOTION_FEATURES),
+    ("train.lr_schedule", LR_SCHEDULES), ("train.precision", PRECISIONS),
+    ("train.on_nonfinite", ON_NONFINITE), ("train.strategy", STRATEGIES),
+])
+def test_closed_choices_are_checked_when_set(key, allowed):
+    for value in allowed:
+        section, name = key.split(".")
+        assert getattr(getattr(Config().override([f"{key}={value}"]), section), name) == value
+    with pytest.raises(ConfigError) as e:
+        Config().override([f"{key}=nonsense"])
+    assert str(e.value) == f"{key}: 'nonsense' is not one of {list(allowed)}"
+
+
+@pytest.mark.parametrize("key", ["lr_multipliers", "lr_start_steps", "group_beta_1"])
+def test_parameter_group_keys_are_checked_when_set(key):
+    value = 2 if key == "lr_start_steps" else 0.5
+    ok = Config().override([f"train.{key}={{intrinsics: {value}, pose_cnn: {value}}}"])
+    assert getattr(ok.train, key) == {"intrinsics": value, "pose_cnn": value}
+    with pytest.raises(ConfigError, match=rf"train\.{key} key: 'intrinsic' is not one of "
+                                          r"\['encoder', .*'intrinsics'\]"):
+        Config().override([f"train.{key}={{intrinsic: {value}}}"])
+
+
+def test_a_bad_value_in_a_yaml_file_names_the_file_key_and_line(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text("model:\n  arch: combined\ntrain:\n  steps: 3\n"
+                 "  lr_multipliers: {intrinsics: 30, intrinsic: 2}\n")
+    with pytest.raises(ConfigError) as e:
+        Config.load(p)
+    assert str(e.value).startswith(f"{p}:5: train.lr_multipliers key: 'intrinsic' is not one of")
+    p.write_text("model:\n  arch: seperate\n")
+    with pytest.raises(ConfigError, match=rf"^{p}:2: model\.arch: 'seperate' is not one of"):
+        Config.load(p)
+    p.write_text("train:\n  steps: 3\n  stpes: 4\n")
+    with pytest.raises(ConfigError, match=rf"^{p}:3: unknown key 'train\.stpes'"):
         Config.load(p)

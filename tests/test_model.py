@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from st_monodepth.config import Config, ModelConfig, scaled_widths
+from st_monodepth.config import PARAMETER_GROUPS, Config, ModelConfig, scaled_widths
 from st_monodepth.model import (STMonoDepth, architecture_plan, build_model, count_parameters,
                                 flops_breakdown, forward_gflops, motion_feature_width,
                                 profiled_flops)
@@ -155,6 +155,7 @@ def test_motion_features(models, features, channels):
         == sum(s.params for s in plan if s.part == "motion_code")
     assert (m.motion_reduce is not None) == (channels > 0)
     assert ("motion_code" in m.parameter_groups()) == (channels > 0)
+    assert set(m.parameter_groups()) <= set(PARAMETER_GROUPS)   # what the config accepts
     sep = count_parameters(models["separate"])
     assert sep["total"] - counts["total"] == _expected_difference(cfg, H, W)
     # Eager motion() agrees with call().

@@ -3,6 +3,7 @@ gradients of the paper's loss, and a small overfitting check."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -194,14 +195,8 @@ def test_temporal_warmup_weight():
     assert w == [0.0, 0.0, 0.2, 0.6, 1.0, 1.0]
 
 
-def test_unknown_lr_group_is_rejected():
-    cfg = tiny_config("train.lr_multipliers={decoderr: 2.0}")
-    model = build_model(cfg.model, cfg.data.height, cfg.data.width)
-    with pytest.raises(ValueError, match="decoderr"):
-        training.make_optimizers(model, cfg.train)
-
-
-def test_group_beta_1_gets_its_own_optimiser_and_unknown_groups_are_rejected():
+def test_group_beta_1_gets_its_own_optimiser():
+    # (Unknown group names are rejected when the config loads: tests/test_config.py.)
     cfg = tiny_config("train.group_beta_1={intrinsics: 0.99}", "train.lr_multipliers={}",
                       "train.lr_start_steps={}")
     model = build_model(cfg.model, cfg.data.height, cfg.data.width)
@@ -209,9 +204,28 @@ def test_group_beta_1_gets_its_own_optimiser_and_unknown_groups_are_rejected():
     intr = {id(v) for v in model.parameter_groups()["intrinsics"]}
     by_beta = {float(opt.beta_1): {id(v) for v in vs} for opt, vs in opts}
     assert set(by_beta) == {cfg.train.beta_1, 0.99} and by_beta[0.99] == intr
-    bad = tiny_config("train.group_beta_1={intrinsic: 0.99}")
-    with pytest.raises(ValueError, match="group_beta_1.*intrinsic"):
-        training.make_optimizers(model, bad.train)
+
+
+def test_train_on_kitti_root_sets_the_steps_from_epochs_in_a_copy(synthetic_root, tmp_path,
+                                                                   monkeypatch):
+    seen = {}
+
+    class RecordingTrainer:       # stands in for the real one: only the config handed over
+        def __init__(self, cfg, *args, **kwargs):
+            seen["cfg"] = cfg
+
+        def fit(self, **kwargs):
+            return seen["cfg"].train.steps
+
+    monkeypatch.setattr(training, "Trainer", RecordingTrainer)
+    cfg = tiny_config("train.steps=7")
+    before = cfg.to_dict()
+    split = synthetic_root / "splits" / "train_files.txt"
+    n = len(kitti.RawDataset(synthetic_root / "raw", split, cfg.data.src_offsets))
+    steps = training.train_on_kitti_root(cfg, synthetic_root / "raw", split, tmp_path / "run",
+                                         epochs=2.0)
+    assert steps == seen["cfg"].train.steps == math.ceil(2.0 * n / cfg.train.batch_size) != 7
+    assert cfg.to_dict() == before and seen["cfg"].model == cfg.model
 
 
 @pytest.mark.slow   # XLA's compile alone is ~30 s here

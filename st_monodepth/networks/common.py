@@ -4,10 +4,7 @@ from __future__ import annotations
 import keras
 import numpy as np
 
-from ..config import ModelConfig, scaled_widths
-
-ARCHS = ("combined", "separate")
-MOTION_FEATURES = ("flatten", "gap")
+from ..config import ARCHS, MOTION_FEATURES, ModelConfig, scaled_widths
 
 
 def validate(cfg: ModelConfig, height: int | None, width: int | None) -> None:
