@@ -1,17 +1,16 @@
-"""tools/bench.py: the pieces measure what they claim, and the JSON carries the keys other
+"""st_monodepth.bench (st-bench, tools/bench.py): the pieces measure what they claim, and the JSON carries the keys other
 tools and the README rely on (toy sizes: the figures themselves are not checked)."""
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-import bench  # noqa: E402
-
-from st_monodepth.model import flops_breakdown  # noqa: E402
+from st_monodepth import bench
+from st_monodepth.bench.suite import train_variants
+from st_monodepth.cli import bench as bench_cli
+from st_monodepth.config import ARCHS
+from st_monodepth.model import flops_breakdown
 
 
 def tiny_cfg(*overrides):
@@ -65,14 +64,14 @@ def test_summary_ratios_from_measured_rows():
 def test_tiny_run_writes_the_documented_keys(tmp_path):
     # The whole bench at toy sizes (about two minutes here: eleven traced train steps).
     out = tmp_path / "bench.json"
-    assert bench.main(["--tiny", "--json", str(out)]) == 0
+    assert bench_cli.main(["--tiny", "--json", str(out)]) == 0
     report = json.loads(out.read_text())
     s = report["summary"]
     for key in ("ceiling_gflops_fp32", "train_step_s", "achieved_fraction_fp32",
                 "combined_over_separate_speed", "bf16_over_fp32_speed",
                 "pipeline_over_train_demand", "infer_ms"):
         assert key in s, key
-    assert set(s["train_step_s"]) == {f"{a}/{p}/tiny" for a in bench.ARCHS for p in bench.PRECISIONS}
+    assert set(s["train_step_s"]) == {f"{a}/{p}/tiny" for a in ARCHS for p in bench.PRECISIONS}
     assert set(report["infer_ms"]) == set(bench.PRECISIONS)
     assert report["infer_ms"]["float32"]["depth_ms"] > 0
     assert report["pipeline"]["tiny"]["cached"]["samples_per_s"] > 0
@@ -88,4 +87,4 @@ def test_size_selection():
     assert (paper.data.height, paper.data.width) == (256, 512)
     with pytest.raises(ValueError, match="unknown size"):
         bench.size_configs(quick=False, tiny=False, names=("gpu",))
-    assert len(bench.train_variants(quick=True)) == 3 and len(bench.train_variants(False)) == 4
+    assert len(train_variants(quick=True)) == 3 and len(train_variants(False)) == 4

@@ -270,7 +270,6 @@ def test_infer_on_a_single_image(deploy_run, exports, saved, tmp_path, fmt):
         argv = [str(REPO / "tools" / "infer.py"), "--model", str(model), "--input", str(src),
                 "--out", str(out)]
         script = _blocker(*_NO_TF) + (f"import runpy; sys.argv = {argv!r}; "
-                                      f"sys.path.insert(0, {str(REPO / 'tools')!r}); "
                                       f"runpy.run_path(sys.argv[0], run_name='__main__')")
         r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                            timeout=300)
@@ -344,8 +343,7 @@ def test_bad_model_paths_and_options_are_clear_errors(tmp_path, exports):
 
 
 def test_bench_deploy_reports_every_variant_at_toy_size(tmp_path):
-    sys.path.insert(0, str(REPO / "tools"))
-    import bench_deploy
+    from st_monodepth.bench import deploy as bench_deploy
     # Two blocks: five conversions of a smaller graph (the figures themselves mean nothing).
     cfg = tiny_config("model.num_blocks=2", "model.num_scales=1", "data.height=16",
                       "data.width=32")

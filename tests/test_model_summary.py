@@ -1,31 +1,21 @@
-"""tools/model_summary.py: JSON output at a small size, in-process (no second TF start-up)."""
-import importlib.util
+"""st-model-summary (tools/model_summary.py): JSON output at a small size, in-process (no
+second TF start-up)."""
 import json
-from pathlib import Path
 
 import pytest
 
+from st_monodepth.cli import model_summary
 from st_monodepth.config import Config
 from st_monodepth.model import build_model, count_parameters, forward_gflops
 
-TOOLS = Path(__file__).resolve().parent.parent / "tools"
 SMALL = ["--set", "model.num_blocks=4", "--set", "model.width_multiplier=0.25",
          "--set", "model.fc_units=[32, 16]"]
 
 
-@pytest.fixture
-def tool(monkeypatch):
-    monkeypatch.syspath_prepend(str(TOOLS))          # the tools import their _cli helper
-    spec = importlib.util.spec_from_file_location("model_summary", TOOLS / "model_summary.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.mark.parametrize("arch", ["combined", "separate"])
-def test_json_summary(tool, capsys, arch):
-    tool.main(["--arch", arch, "--height", "32", "--width", "64", "--config", "cpu", *SMALL,
-               "--json", "--profile"])
+def test_json_summary(capsys, arch):
+    model_summary.main(["--arch", arch, "--height", "32", "--width", "64", "--config", "cpu",
+                        *SMALL, "--json", "--profile"])
     out = json.loads(capsys.readouterr().out)
     cfg = Config.load("cpu").override([a for a in SMALL if a != "--set"])
     cfg.model.arch = arch
@@ -44,29 +34,29 @@ def test_json_summary(tool, capsys, arch):
     assert "motion_code" not in out
 
 
-def test_json_summary_with_motion_code(tool, capsys):
-    tool.main(["--arch", "combined", "--height", "32", "--width", "64", *SMALL,
-               "--set", "model.motion_code_channels=8", "--json"])
+def test_json_summary_with_motion_code(capsys):
+    model_summary.main(["--arch", "combined", "--height", "32", "--width", "64", *SMALL,
+                        "--set", "model.motion_code_channels=8", "--json"])
     out = json.loads(capsys.readouterr().out)
     assert out["motion_code"] == 64 * 8 + 8                       # 1x1 conv C_N = 64 -> 8
     assert out["fc_input_width"] == 2 * 8 * 8
     assert out["params_total"] == out["encoder"] + out["decoder"] + out["heads"]  # code in heads
 
 
-def test_text_summary_and_size_error(tool, capsys):
-    tool.main(["--arch", "combined", "--height", "32", "--width", "64", *SMALL])
+def test_text_summary_and_size_error(capsys):
+    model_summary.main(["--arch", "combined", "--height", "32", "--width", "64", *SMALL])
     text = capsys.readouterr().out
     assert "params_total" in text and "GFLOP per image" in text and "FC input" in text
     with pytest.raises(ValueError, match=r"width 72 is not divisible by 2\*\*num_blocks"):
-        tool.main(["--height", "32", "--width", "72", *SMALL])
+        model_summary.main(["--height", "32", "--width", "72", *SMALL])
 
 
-def test_layer_tables(tool, capsys, monkeypatch):
+def test_layer_tables(capsys, monkeypatch):
     """--layers prints the Keras table of depth_net and motion_net, wired at the requested
     size: every layer with its concrete output shape and parameters, and the totals."""
     monkeypatch.delenv("COLUMNS", raising=False)      # the tool must widen the table itself
-    tool.main(["--arch", "combined", "--height", "32", "--width", "64", *SMALL,
-               "--set", "model.motion_code_channels=8", "--layers"])
+    model_summary.main(["--arch", "combined", "--height", "32", "--width", "64", *SMALL,
+                        "--set", "model.motion_code_channels=8", "--layers"])
     text = capsys.readouterr().out
     cfg = Config.load("paper").override([a for a in SMALL if a != "--set"]
                                           + ["model.motion_code_channels=8"])
@@ -84,9 +74,9 @@ def test_layer_tables(tool, capsys, monkeypatch):
     assert "(None, 2, 4, 8)" in motion
 
 
-def test_layer_rows_json(tool, capsys):
-    tool.main(["--arch", "separate", "--height", "32", "--width", "64", *SMALL, "--layers",
-               "--json"])
+def test_layer_rows_json(capsys):
+    model_summary.main(["--arch", "separate", "--height", "32", "--width", "64", *SMALL,
+                        "--layers", "--json"])
     out = json.loads(capsys.readouterr().out)
     rows = out["layers"]
     assert set(rows) == {"depth_net", "motion_net"}

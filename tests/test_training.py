@@ -22,7 +22,6 @@ from st_monodepth.data.synthetic import SyntheticConfig, generate
 from st_monodepth.losses import total_loss
 from st_monodepth.model import build_model
 
-REPO = Path(__file__).resolve().parents[1]
 TINY = ["data.height=32", "data.width=128", "model.num_blocks=4", "model.width_multiplier=0.125",
         "model.fc_units=[32, 32]", "model.pose_cnn_widths=[4, 8, 8, 16, 16, 16, 16]",
         "loss.num_scales=3", "train.batch_size=2", "train.log_every=1", "train.val_every=0",
@@ -145,12 +144,11 @@ def test_mirrored_step_equals_single_device_step(synthetic_root, tmp_path):
         import sys, numpy as np, tensorflow as tf
         cpu = tf.config.list_physical_devices("CPU")[0]
         tf.config.set_logical_device_configuration(cpu, [tf.config.LogicalDeviceConfiguration()] * 2)
-        sys.path.insert(0, {str(REPO)!r}); sys.path.insert(0, {str(REPO / 'tests')!r})
-        from test_training import tiny_config
         from st_monodepth import training
+        from st_monodepth.config import Config
         from st_monodepth.data import kitti, pipeline
         from st_monodepth.model import build_model
-        cfg = tiny_config("train.clip_global_norm=1.0")
+        cfg = Config.from_dict({tiny_config("train.clip_global_norm=1.0").to_dict()!r})
         root = {str(synthetic_root)!r}
         ds = kitti.RawDataset(root + "/raw", root + "/splits/train_files.txt", cfg.data.src_offsets)
         data = pipeline.make_dataset(ds, cfg.data, 2, training=False, repeat=False)

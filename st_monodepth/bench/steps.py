@@ -1,0 +1,202 @@
+"""The training step and SavedModel inference, timed, and this machine's FLOP/s ceiling."""
+from __future__ import annotations
+
+import contextlib
+import statistics
+import time
+from pathlib import Path
+
+from .timing import timed
+
+# A KITTI-like camera for the random frames and untrained exports (fractions of W and H;
+# timing does not depend on them) and KITTI's stereo baseline, metres.
+FAKE_INTRINSICS = (0.58, 1.92, 0.5, 0.5)
+FAKE_BASELINE_M = 0.54
+
+
+def fake_intrinsics(height: int, width: int) -> list[float]:
+    """:data:`FAKE_INTRINSICS` in pixels of ``width`` x ``height``."""
+    fx, fy, x0, y0 = FAKE_INTRINSICS
+    return [fx * width, fy * height, x0 * width, y0 * height]
+
+
+# --------------------------------------------------------------------------------------------
+# Ceiling
+# --------------------------------------------------------------------------------------------
+def measure_ceiling(matmul_n: int = 4096, conv_hw: tuple[int, int] = (128, 256),
+                    conv_channels: int = 128, repeats: int = 5) -> dict:
+    """GFLOP/s of ``[n,n] x [n,n]`` and of a batch-4 3x3 conv (``C -> C`` channels, same
+    padding) in float32 and bfloat16; the best repeat counts (the ceiling, not the mean)."""
+    import tensorflow as tf
+    out = {}
+    h, w = conv_hw
+    c = conv_channels
+    for dtype, tag in ((tf.float32, "fp32"), (tf.bfloat16, "bf16")):
+        a = tf.random.normal([matmul_n, matmul_n], dtype=tf.float32)
+        a = tf.cast(a, dtype)
+        mm = tf.function(lambda x: tf.reduce_sum(tf.cast(tf.matmul(x, x), tf.float32)))
+        t = min(timed(lambda: mm(a).numpy(), repeats))
+        out[f"matmul_gflops_{tag}"] = 2 * matmul_n ** 3 / t / 1e9
+        x = tf.cast(tf.random.normal([4, h, w, c]), dtype)
+        k = tf.cast(tf.random.normal([3, 3, c, c]) * 0.05, dtype)
+        conv = tf.function(lambda x, k: tf.reduce_sum(tf.cast(
+            tf.nn.conv2d(x, k, 1, "SAME"), tf.float32)))
+        t = min(timed(lambda: conv(x, k).numpy(), repeats))
+        out[f"conv_gflops_{tag}"] = 2 * 4 * h * w * c * c * 9 / t / 1e9
+    out["ceiling_gflops_fp32"] = max(out["matmul_gflops_fp32"], out["conv_gflops_fp32"])
+    out["ceiling_gflops_bf16"] = max(out["matmul_gflops_bf16"], out["conv_gflops_bf16"])
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Training step
+# --------------------------------------------------------------------------------------------
+def random_batch(cfg, seed: int = 0) -> dict:
+    """A batch in the pipeline's format (design.md) of random images: timing only."""
+    import numpy as np
+    import tensorflow as tf
+    rng = np.random.default_rng(seed)
+    b, f = cfg.train.batch_size, 1 + len(cfg.data.src_offsets)
+    h, w = cfg.data.height, cfg.data.width
+    img = lambda: tf.constant(rng.uniform(0, 1, (b, f, h, w, 3)).astype(np.float32))
+    return {"left": img(), "right": img(),
+            "intrinsics_gt": tf.constant(np.tile([fake_intrinsics(h, w)],
+                                                 (b, 1)).astype(np.float32)),
+            "baseline_m": tf.constant(np.full([b], FAKE_BASELINE_M, np.float32))}
+
+
+def count_graph_flops(concrete_fn) -> int:
+    """Total FLOPs tf.profiler registers for the ops of a traced function's graph (nested
+    function bodies included)."""
+    import tensorflow as tf
+    opts = tf.compat.v1.profiler.ProfileOptionBuilder.float_operation()
+    opts["output"] = "none"
+    logger = tf.get_logger()
+    level = logger.level
+    logger.setLevel("ERROR")     # the v1 profiler's deprecation warnings are noise here
+    try:
+        total = 0
+        graphs = [concrete_fn.graph]
+        graphs += [f.graph for f in getattr(concrete_fn.graph, "_functions", {}).values()
+                   if hasattr(f, "graph")]
+        for g in graphs:
+            total += int(tf.compat.v1.profiler.profile(graph=g, cmd="op",
+                                                       options=opts).total_float_ops)
+    finally:
+        logger.setLevel(level)
+    return total
+
+
+@contextlib.contextmanager
+def _model_precision(cfg):
+    """Keras' global dtype policy set to ``cfg.train.precision`` while models are built and
+    traced, float32 again afterwards (the next measurement starts from the default)."""
+    from ..runtime import set_precision
+    set_precision(cfg.train.precision)
+    try:
+        yield
+    finally:
+        set_precision("float32")
+
+
+def _train_setup(cfg):
+    """A freshly seeded model of ``cfg``, its train step and a random batch."""
+    import keras
+    import tensorflow as tf
+    from ..model import build_model
+    from ..training import TrainStep, make_optimizers
+    keras.utils.set_random_seed(0)
+    model = build_model(cfg.model, cfg.data.height, cfg.data.width, seed=0)
+    step = TrainStep(model, make_optimizers(model, cfg.train), cfg, tf.distribute.get_strategy())
+    return model, step, random_batch(cfg)
+
+
+def bench_train_step(cfg, steps: int, warmup: int = 2, count_flops: bool = True,
+                     trace_dir: str | None = None) -> dict:
+    """Seconds per full training step of ``cfg`` (its arch, precision, size and batch)."""
+    import tensorflow as tf
+    with _model_precision(cfg):
+        model, step, batch = _train_setup(cfg)
+        t0 = time.perf_counter()
+        terms, _, finite = step(batch, 1.0)
+        first_s = time.perf_counter() - t0
+        times = timed(lambda: float(step(batch, 1.0)[0]["loss"].numpy()), steps, warmup)
+        if trace_dir:
+            tf.profiler.experimental.start(trace_dir)
+            for _ in range(3):
+                float(step(batch, 1.0)[0]["loss"].numpy())
+            tf.profiler.experimental.stop()
+        result = {"arch": cfg.model.arch, "precision": cfg.train.precision,
+                  "height": cfg.data.height, "width": cfg.data.width,
+                  "batch": cfg.train.batch_size, "steps_timed": steps,
+                  "step_s": statistics.median(times), "step_s_min": min(times),
+                  "first_step_s": first_s, "finite": bool(finite.numpy()),
+                  "loss": float(terms["loss"].numpy()),
+                  "parameters": int(sum(int(tf.size(v)) for v in model.trainable_variables))}
+        result["samples_per_s"] = cfg.train.batch_size / result["step_s"]
+        if count_flops:
+            result["step_gflops"] = count_graph_flops(step.concrete_function(batch)) / 1e9
+        return result
+
+
+def bench_step_breakdown(cfg, repeats: int) -> dict:
+    """Where a training step's time goes: median seconds of the forward pass alone, forward
+    plus the paper loss, forward + loss + gradients, and the whole step (the difference is
+    the all-reduce bookkeeping and the Adam update)."""
+    import tensorflow as tf
+    from .. import losses
+    with _model_precision(cfg):
+        model, step, batch = _train_setup(cfg)
+        offsets = cfg.data.src_offsets
+        forward = tf.function(lambda b: model(b["left"], training=True, src_offsets=offsets)
+                              ["intrinsics"], jit_compile=False)
+
+        @tf.function(jit_compile=False)
+        def forward_loss(b):
+            return losses.total_loss(b, model(b["left"], training=True, src_offsets=offsets),
+                                     cfg.loss, 1.0)[0]
+
+        @tf.function(jit_compile=False)
+        def gradients(b):
+            with tf.GradientTape() as tape:
+                loss = losses.total_loss(b, model(b["left"], training=True, src_offsets=offsets),
+                                         cfg.loss, 1.0)[0]
+            return tape.gradient(loss, model.trainable_variables)[0]
+
+        med = lambda fn: statistics.median(timed(lambda: fn(batch).numpy(), repeats, warmup=1))
+        out = {"forward_s": med(forward), "forward_loss_s": med(forward_loss),
+               "forward_loss_grad_s": med(gradients),
+               "step_s": statistics.median(timed(
+                   lambda: float(step(batch, 1.0)[0]["loss"].numpy()), repeats, warmup=1))}
+        out["loss_s"] = out["forward_loss_s"] - out["forward_s"]
+        out["backward_s"] = out["forward_loss_grad_s"] - out["forward_loss_s"]
+        out["update_s"] = out["step_s"] - out["forward_loss_grad_s"]
+        return out
+
+
+# --------------------------------------------------------------------------------------------
+# Inference through the SavedModel
+# --------------------------------------------------------------------------------------------
+def bench_inference(cfg, out_dir: Path, repeats: int) -> dict:
+    """Median ms of ``depth_uint8`` on one frame and ``motion_uint8`` on one pair of the
+    training size, through an exported SavedModel loaded with plain ``tf.saved_model.load``."""
+    import numpy as np
+    import tensorflow as tf
+    from ..export import export_saved_model
+    from ..model import build_model
+    h, w = cfg.data.height, cfg.data.width
+    with _model_precision(cfg):
+        model = build_model(cfg.model, h, w, seed=0)
+        export_saved_model(model, out_dir, FAKE_BASELINE_M, fake_intrinsics(h, w), h, w)
+    loaded = tf.saved_model.load(str(out_dir))
+    rng = np.random.default_rng(0)
+    frame = tf.constant(rng.integers(0, 256, (1, h, w, 3), dtype=np.uint8))
+    frame2 = tf.constant(rng.integers(0, 256, (1, h, w, 3), dtype=np.uint8))
+    depth = loaded.signatures["depth_uint8"]
+    motion = loaded.signatures["motion_uint8"]
+    t_depth = timed(lambda: depth(image=frame)["depth"].numpy(), repeats, warmup=2)
+    t_motion = timed(lambda: motion(image_t=frame, image_t_prime=frame2)["intrinsics"].numpy(),
+                      repeats, warmup=2)
+    return {"depth_ms": 1e3 * statistics.median(t_depth),
+            "motion_ms": 1e3 * statistics.median(t_motion),
+            "height": h, "width": w, "repeats": repeats}
