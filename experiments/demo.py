@@ -12,14 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-import _common  # noqa: E402
+from st_monodepth import experiments as C
 
 
 def parse_args(argv=None):
@@ -38,7 +34,7 @@ def _fmt(v, nd=3):
 
 def depth_figure(path: Path, image, pred, gt_dense):
     import numpy as np
-    plt = _common.setup_matplotlib()
+    plt = C.setup_matplotlib()
     vmax = float(np.percentile(gt_dense[gt_dense > 0], 95)) if np.any(gt_dense > 0) else 40.0
     fig, axes = plt.subplots(3, 1, figsize=(7, 5.2))
     for ax, data, title in zip(axes, (image, pred, np.where(gt_dense > 0, gt_dense, np.nan)),
@@ -51,11 +47,11 @@ def depth_figure(path: Path, image, pred, gt_dense):
             fig.colorbar(im, ax=ax, fraction=0.025, pad=0.01)
         ax.set_title(title, fontsize=9)
         ax.axis("off")
-    _common.save_figure(fig, path, dpi=110)
+    C.save_figure(fig, path, dpi=110)
 
 
 def trajectory_figure(path: Path, gt, pred, title):
-    plt = _common.setup_matplotlib()
+    plt = C.setup_matplotlib()
     fig, ax = plt.subplots(figsize=(4.6, 4.6))
     ax.plot(gt[:, 0, 3], gt[:, 2, 3], "k-", label="ground truth")
     ax.plot(pred[:, 0, 3], pred[:, 2, 3], "r--", label="predicted (SE(3)-aligned)")
@@ -64,7 +60,7 @@ def trajectory_figure(path: Path, gt, pred, title):
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
-    _common.save_figure(fig, path, dpi=110)
+    C.save_figure(fig, path, dpi=110)
 
 
 def main(argv=None):
@@ -83,10 +79,10 @@ def main(argv=None):
 
     # 1. Data ------------------------------------------------------------------------------
     t0 = time.perf_counter()
-    syn_cfg = _common.default_synthetic("cpu")
+    syn_cfg = C.default_synthetic("cpu")
     if args.synthetic_frames:
         syn_cfg.frames = args.synthetic_frames
-    root = _common.ensure_synthetic("cpu", root=args.data_root, cfg=syn_cfg,
+    root = C.ensure_synthetic("cpu", root=args.data_root, cfg=syn_cfg,
                                     name=None if not args.synthetic_frames else
                                     f"synthetic_cpu_{args.synthetic_frames}f")
     raw, splits = root / "raw", root / "splits"
@@ -98,7 +94,7 @@ def main(argv=None):
     if args.steps:
         cfg.train.steps = args.steps
     t0 = time.perf_counter()
-    run = _common.train_or_reuse(out / "run", cfg, raw, splits / "train_files.txt",
+    run = C.train_or_reuse(out / "run", cfg, raw, splits / "train_files.txt",
                                  val_split=splits / "val_files.txt")
     timings["train_s"] = time.perf_counter() - t0
 
@@ -113,11 +109,11 @@ def main(argv=None):
     depth = protocols.evaluate_depth(predictor, meta, raw, test, keep_predictions=True)
     depth_med = protocols.evaluate_depth(predictor, meta, raw, test, median_scaling=True)
     train_entries = kitti.read_split(splits / "train_files.txt")
-    baseline = _common.train_mean_row(root, train_entries, test)
+    baseline = C.train_mean_row(root, train_entries, test)
     odom = protocols.evaluate_odometry(predictor, root / "odometry",
                                        sorted(p.name for p in (root / "odometry" / "sequences").iterdir()),
                                        out_dir=out / "trajectories")
-    intrinsics = _common.intrinsics_on_test_drives(root, predictor, meta, test)
+    intrinsics = C.intrinsics_on_test_drives(root, predictor, meta, test)
     intr_reports = intrinsics["per_drive"]
     timings["evaluate_s"] = time.perf_counter() - t0
 
@@ -147,24 +143,12 @@ def main(argv=None):
     print(report)
 
 
-def first_step_staying_within(records, name: str, tolerance: float = 0.03):
-    """``(step, time_s)`` of the first logged step from which the running mean of intrinsic
-    ``name`` (``{name}_ema``, what export stores) stays within ``tolerance`` (relative) of the
-    ground truth in every later record; ``(None, None)`` if it never settles."""
-    found = (None, None)
-    for r in reversed([r for r in records if f"{name}_ema" in r and f"{name}_gt" in r]):
-        if abs(r[f"{name}_ema"] - r[f"{name}_gt"]) > tolerance * abs(r[f"{name}_gt"]):
-            break
-        found = (r["step"], r.get("time_s"))
-    return found
-
-
 def _convergence(run_dir: Path) -> dict:
     from st_monodepth.training import read_jsonl
     records = read_jsonl(run_dir / "metrics.jsonl")
     out = {}
     for name in ("fx", "x0"):
-        step, t = first_step_staying_within(records, name)
+        step, t = C.first_step_staying_within(records, name)
         out[name] = {"step": step, "time_s": t}
     return out
 

@@ -16,15 +16,12 @@ difference). Every format goes through the same per-frame interface
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-import _common  # noqa: E402
+from st_monodepth import experiments as C
+from st_monodepth.cli import run_main
 
 VARIANTS = {"saved_model": ("saved_model", "none"), "litert_fp32": ("litert", "none"),
             "litert_fp16": ("litert", "fp16"), "litert_int8": ("litert", "int8"),
@@ -97,21 +94,20 @@ def main(argv=None):
                      f"{r['median_rel_depth_diff']:.1e} | {r['max_translation_diff_m']:.1e} | "
                      f"{r['max_rotation_diff_rad']:.1e} | {r['max_fx_diff_px']:.2e} |")
     wall = time.perf_counter() - t0
-    report = _common.Report(
+    report = C.Report(
         "Exports of a trained run against its SavedModel",
         protocol=[f"run {args.run}; {len(test)} held-out test images of {root} (every "
                   f"{args.every}-th), Velodyne GT, Garg crop, no median scaling; motion on "
                   f"{len(pairs)} (t, t-1) test pairs; LiteRT XNNPACK, ONNX Runtime CPU",
-                  f"commit {_common.code_version()}; wall time {wall / 60:.1f} min"])
+                  f"commit {C.code_version()}; wall time {wall / 60:.1f} min"])
     report.add("Agreement", "\n".join(lines))
     out = Path(args.out)
-    _common.write_json(out / "deploy_agreement.json", {"rows": rows, "run": str(args.run),
+    C.write_json(out / "deploy_agreement.json", {"rows": rows, "run": str(args.run),
                                                        "n_images": len(test), "wall_s": wall})
-    _common.write_text(out / "deploy_agreement.md", report.markdown())
+    C.write_text(out / "deploy_agreement.md", report.markdown())
     print(report.markdown())
     return 0
 
 
 if __name__ == "__main__":
-    from st_monodepth.cli import run_main
     run_main(main)

@@ -18,12 +18,10 @@ Writes ``results/depth_figure.png``.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import _common as C  # noqa: E402
+from st_monodepth import experiments as C
+from st_monodepth.cli import quiet_tensorflow, run_main
 
 
 def parse_args(argv=None):
@@ -77,7 +75,7 @@ def colourbar_ticks(vmin: float, vmax: float) -> list[float]:
 
 def main(argv=None):
     args = parse_args(argv)
-    C.quiet_tensorflow()
+    quiet_tensorflow()
     from st_monodepth import evaluation, protocols
     from st_monodepth.data import kitti
     from st_monodepth.export import load_predictor
@@ -157,4 +155,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    C.run_cli(main)
+    run_main(main)

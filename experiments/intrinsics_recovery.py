@@ -19,16 +19,13 @@ Nothing here was tuned on these cameras: the recipe was chosen on the demo's dat
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from st_monodepth import experiments as C
+from st_monodepth.cli import run_main
+from st_monodepth.config import INTRINSICS_NAMES
 
-import _common  # noqa: E402
-
-NAMES = ("fx", "fy", "x0", "y0")
 # camera -> (fx as a fraction of the width or None for KITTI's, scene seed, train seed,
 # fx/W initial range). Initial ranges start >= 30 % from the truth: kitti 0.58 W -> +31..38 %,
 # wide 0.5 W -> +44..60 %, narrow 1.2 W -> -33..-40 %.
@@ -58,7 +55,7 @@ def camera_dataset(name: str, data_root: Path) -> Path:
     cfg = SyntheticConfig(seed=scene_seed, workers=max(1, min(2, os.cpu_count() or 1)), **SIZE)
     if fx_frac is not None:
         cfg.fx = cfg.fy = fx_frac * SIZE["width"]
-    return _common.ensure_synthetic("cpu", root=data_root, cfg=cfg, name=f"camera_{name}")
+    return C.ensure_synthetic("cpu", root=data_root, cfg=cfg, name=f"camera_{name}")
 
 
 def run_camera(name: str, args) -> dict:
@@ -72,17 +69,17 @@ def run_camera(name: str, args) -> dict:
         [f"train.seed={train_seed}", f"model.init_fx_range=[{fx_range[0]}, {fx_range[1]}]",
          f"data.cache={Path(args.data_root) / 'cache'}"] + args.overrides)
     run_dir = Path(args.runs_dir) / name
-    run = _common.train_or_reuse(run_dir / "run", cfg, root / "raw",
+    run = C.train_or_reuse(run_dir / "run", cfg, root / "raw",
                                  root / "splits" / "train_files.txt")
     export_run(run_dir / "run", run_dir / "model")
     predictor, meta = load_predictor(model=run_dir / "model")
     test = kitti.read_split(root / "splits" / "test_files.txt")
-    intr = _common.intrinsics_on_test_drives(root, predictor, meta, test)["mean"]
+    intr = C.intrinsics_on_test_drives(root, predictor, meta, test)["mean"]
     records = read_jsonl(run_dir / "run" / "metrics.jsonl")
     # The training loop's own clock (a reused run reports the time it took when it ran).
     return {"camera": name, "dataset": str(root), "train_seed": train_seed, "steps": run.steps,
             "train_s": records[-1]["time_s"], "reused": run.reused,
-            **{n: {"initial": records[0][n], **intr[n]} for n in NAMES}}
+            **{n: {"initial": records[0][n], **intr[n]} for n in INTRINSICS_NAMES}}
 
 
 def markdown(rows: list[dict], wall_s: float) -> str:
@@ -90,7 +87,7 @@ def markdown(rows: list[dict], wall_s: float) -> str:
              "learned error | eq. 9 bound (px) | observable (bound < 5 %) | training |",
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        for n in NAMES:
+        for n in INTRINSICS_NAMES:
             v = r[n]
             init_err = (v["initial"] - v["gt"]) / v["gt"]
             lines.append(
@@ -111,18 +108,18 @@ def main(argv=None):
     t0 = time.perf_counter()
     rows = [run_camera(n, args) for n in names]
     wall = time.perf_counter() - t0
-    report = _common.Report(
+    report = C.Report(
         "Intrinsics from a bad start: three synthetic cameras (cpu preset)",
         protocol=["combined network, cpu preset (experiments/configs/cpu.yaml), one run per "
                   "camera with its own seed; learned = mean over the test drives' (t, t-1) "
                   "pairs; error = |learned - truth| / truth; bound: eq. 9 from the "
                   "ground-truth rotations",
-                  f"commit {_common.code_version()}; machine: {_machine()}"])
+                  f"commit {C.code_version()}; machine: {_machine()}"])
     report.add("Results", markdown(rows, wall))
     out = Path(args.out)
-    _common.write_json(out / "intrinsics_recovery.json", {"rows": rows, "wall_s": wall,
+    C.write_json(out / "intrinsics_recovery.json", {"rows": rows, "wall_s": wall,
                                                           "overrides": args.overrides})
-    _common.write_text(out / "intrinsics_recovery.md", report.markdown())
+    C.write_text(out / "intrinsics_recovery.md", report.markdown())
     print(report.markdown())
     return 0
 
@@ -135,5 +132,4 @@ def _machine() -> str:
 
 
 if __name__ == "__main__":
-    from st_monodepth.cli import run_main
     run_main(main)

@@ -26,15 +26,13 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from st_monodepth import experiments as C
+from st_monodepth.cli import quiet_tensorflow, run_main
+from st_monodepth.config import INTRINSICS_NAMES
+from st_monodepth.experiments import paper_results as P
 
-import _common as C  # noqa: E402
-import paper_results as P  # noqa: E402
-
-NAMES = ("fx", "fy", "x0", "y0")
 CSV_COLUMNS = ["source", "row", "drive", "seed", "steps", "init_fx", "init_fy", "init_x0",
                "init_y0", "fx", "fy", "x0", "y0", "fx_std", "fy_std", "x0_std", "y0_std",
                "gt_fx", "gt_fy", "gt_x0", "gt_y0", "r_y_rms", "r_x_rms", "bound_fx", "bound_fy",
@@ -122,7 +120,7 @@ def initial_intrinsics(cfg) -> list[float] | None:
 
 def main(argv=None):
     args = parse_args(argv)
-    C.quiet_tensorflow()
+    quiet_tensorflow()
     base_cfg = C.load_config(args)
     n = int(C.scale_default(args, "intrinsics_runs", args.runs))
     if n < 1:
@@ -159,8 +157,8 @@ def main(argv=None):
             rotations = rel[idx, :3, :3]
         rep = protocols.evaluate_intrinsics(predictor, meta, data.raw_root, entries,
                                             gt_rotations=rotations, max_pairs=args.max_pairs)
-        k = [rep[nm]["learned"] for nm in NAMES]
-        g = [rep[nm]["gt"] for nm in NAMES]
+        k = [rep[nm]["learned"] for nm in INTRINSICS_NAMES]
+        g = [rep[nm]["gt"] for nm in INTRINSICS_NAMES]
         if gt is not None and not np.allclose(gt, g, rtol=1e-4):
             raise ValueError(f"{drive} has another calibration ({g}) than the first sequence "
                              f"({gt}); the study needs one calibration")
@@ -170,9 +168,9 @@ def main(argv=None):
         per_run.append({
             "source": C.training_label(data, args.scale, run), "row": "run",
             "drive": drive, "seed": cfg.train.seed, "steps": run.steps,
-            **{f"init_{nm}": (init[j] if init else None) for j, nm in enumerate(NAMES)},
-            **{nm: k[j] for j, nm in enumerate(NAMES)},
-            **{f"gt_{nm}": g[j] for j, nm in enumerate(NAMES)},
+            **{f"init_{nm}": (init[j] if init else None) for j, nm in enumerate(INTRINSICS_NAMES)},
+            **{nm: k[j] for j, nm in enumerate(INTRINSICS_NAMES)},
+            **{f"gt_{nm}": g[j] for j, nm in enumerate(INTRINSICS_NAMES)},
             "r_y_rms": rep["fx"]["r_rad"], "r_x_rms": rep["fy"]["r_rad"],
             "bound_fx": rep["fx"]["bound_px"], "bound_fy": rep["fy"]["bound_px"],
             "fx_observable": rep["fx"]["observable"], "fy_observable": rep["fy"]["observable"],
@@ -184,7 +182,7 @@ def main(argv=None):
     res = per_run[0]["resolution"]
     label = f"this implementation, {data.short} ({args.scale} scale, {runs[0].steps} steps)"
     main_rows = []
-    for nm in NAMES:
+    for nm in INTRINSICS_NAMES:
         pm, ps, pg = P.TABLE3[nm]
         a = agg[nm]
         main_rows.append({
@@ -206,9 +204,9 @@ def main(argv=None):
     seq_rows = []
     for r in per_run:
         init = ", ".join("-" if r[f"init_{nm}"] is None else f"{r[f'init_{nm}']:.1f}"
-                         for nm in NAMES)
+                         for nm in INTRINSICS_NAMES)
         seq_rows.append({**r, "init": init,
-                         "learned": ", ".join(f"{r[nm]:.1f}" for nm in NAMES)})
+                         "learned": ", ".join(f"{r[nm]:.1f}" for nm in INTRINSICS_NAMES)})
 
     report = C.Report("Table III - learned camera intrinsics")
     report.protocol = [
@@ -241,13 +239,13 @@ def main(argv=None):
     results = args.results
     csv_rows = [{k: v for k, v in r.items() if k != "report"} for r in per_run]
     csv_rows.append({"source": label, "row": "mean_std", "steps": runs[0].steps,
-                     **{nm: agg[nm]["learned"] for nm in NAMES},
-                     **{f"{nm}_std": agg[nm]["learned_std"] for nm in NAMES},
-                     **{f"gt_{nm}": agg[nm]["gt"] for nm in NAMES}, "resolution": res})
+                     **{nm: agg[nm]["learned"] for nm in INTRINSICS_NAMES},
+                     **{f"{nm}_std": agg[nm]["learned_std"] for nm in INTRINSICS_NAMES},
+                     **{f"gt_{nm}": agg[nm]["gt"] for nm in INTRINSICS_NAMES}, "resolution": res})
     csv_rows.append({"source": P.TABLE3_SOURCE, "row": "mean_std",
-                     **{nm: P.TABLE3[nm][0] for nm in NAMES},
-                     **{f"{nm}_std": P.TABLE3[nm][1] for nm in NAMES},
-                     **{f"gt_{nm}": P.TABLE3[nm][2] for nm in NAMES},
+                     **{nm: P.TABLE3[nm][0] for nm in INTRINSICS_NAMES},
+                     **{f"{nm}_std": P.TABLE3[nm][1] for nm in INTRINSICS_NAMES},
+                     **{f"gt_{nm}": P.TABLE3[nm][2] for nm in INTRINSICS_NAMES},
                      "resolution": f"{w}x{h}"})
     csv_path = results / "table3.csv"
     evaluation.write_csv(csv_path, csv_rows, CSV_COLUMNS)
@@ -266,4 +264,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    C.run_cli(main)
+    run_main(main)

@@ -26,15 +26,15 @@ import argparse
 import copy
 import json
 import math
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from st_monodepth import experiments as C
+from st_monodepth.cli import quiet_tensorflow, run_main
+from st_monodepth.config import ARCHS as CONFIG_ARCHS
+from st_monodepth.experiments import paper_results as P
 
-import _common as C  # noqa: E402
-import paper_results as P  # noqa: E402
-
-ARCHS = ("separate", "combined")
+# The paper's order (Fig. 6): the separate network first.
+ARCHS = tuple(reversed(CONFIG_ARCHS))
 
 
 def parse_args(argv=None):
@@ -121,7 +121,7 @@ def plot(path: Path, curves: dict, runs: int, label: str) -> Path:
 
 def main(argv=None):
     args = parse_args(argv)
-    C.quiet_tensorflow()
+    quiet_tensorflow()
     base = C.load_config(args)
     base.train.log_every = 1
     base.train.val_every = 0
@@ -283,4 +283,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    C.run_cli(main)
+    run_main(main)

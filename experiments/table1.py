@@ -17,7 +17,7 @@ Measured rows (labelled with the data and training they come from):
   writes scans for the test drives only, so there the mean comes from the dense synthetic
   GT of the training drives (same crop and depth range) and the row says so.
 
-Writes ``results/table1.md``, ``.csv``, ``.tex`` and ``.json`` (see experiments/_common.py
+Writes ``results/table1.md``, ``.csv``, ``.tex`` and ``.json`` (see experiments/C.py
 for the data, run and output options).
 """
 from __future__ import annotations
@@ -26,10 +26,9 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import _common as C  # noqa: E402
-import paper_results as P  # noqa: E402
+from st_monodepth import experiments as C
+from st_monodepth.cli import quiet_tensorflow, run_main
+from st_monodepth.experiments import paper_results as P
 
 COLUMNS = ["method", "type", "ac", "comb", "int", "abs_rel", "sq_rel", "rmse", "rmse_log",
            "a1", "a2", "a3", "source"]
@@ -74,7 +73,7 @@ def measured_row(method, result, label, type_="ST", ac="N", comb="Y", intr="Y") 
 
 def main(argv=None):
     args = parse_args(argv)
-    C.quiet_tensorflow()
+    quiet_tensorflow()
     cfg = C.load_config(args)
     data = C.resolve_data(args, need_raw=args.run is None)
     if data.test_split is None:
@@ -163,4 +162,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    C.run_cli(main)
+    run_main(main)

@@ -24,10 +24,9 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import _common as C  # noqa: E402
-import paper_results as P  # noqa: E402
+from st_monodepth import experiments as C
+from st_monodepth.cli import quiet_tensorflow, run_main
+from st_monodepth.experiments import paper_results as P
 
 MEASURED_COLUMNS = ["sequence", "n_frames", "path_m", "t_ate", "r_ate", "r_ate_deg", "ate5",
                     "source"]
@@ -83,7 +82,7 @@ def plot_trajectory(path: Path, seq: str, gt, pred, metrics: dict, label: str) -
 
 def main(argv=None):
     args = parse_args(argv)
-    C.quiet_tensorflow()
+    quiet_tensorflow()
     cfg = C.load_config(args)
     data = C.resolve_data(args, need_raw=args.run is None, need_test=False, need_odom=True)
     if args.sequences:
@@ -179,4 +178,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    C.run_cli(main)
+    run_main(main)

@@ -14,14 +14,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-import _common  # noqa: E402
-from demo import first_step_staying_within  # noqa: E402
+from st_monodepth import experiments as C
+from st_monodepth.cli import run_main
 
 NAMES = ("fx", "x0")
 
@@ -49,7 +45,7 @@ def curves(run_dir: Path) -> dict:
         if f"{n}_ema" in records[0]:
             out[f"{n}_ema_rel"] = [(r[f"{n}_ema"] - g) / g for r, g in zip(records, gt)]
         for tol in (0.03, 0.05):
-            step, t = first_step_staying_within(records, n, tol)
+            step, t = C.first_step_staying_within(records, n, tol)
             out[f"{n}_within_{int(tol * 100)}pct"] = {
                 "step": step, "minutes": None if t is None else t / 60}
     return out
@@ -63,7 +59,7 @@ def main(argv=None):
             raise SystemExit(f"--run {item!r}: expected LABEL=RUN_DIR")
         label, path = item.split("=", 1)
         runs[label] = curves(Path(path))
-    plt = _common.setup_matplotlib()
+    plt = C.setup_matplotlib()
     fig, axes = plt.subplots(1, len(NAMES), figsize=(10, 3.6), sharex=True)
     for ax, n in zip(axes, NAMES):
         for label, c in runs.items():
@@ -78,7 +74,7 @@ def main(argv=None):
         ax.set_ylabel(f"{n} error vs ground truth (%)")
         ax.set_title(f"{n}: running mean (batch means faint)", fontsize=9)
         ax.legend(fontsize=8)
-    _common.save_figure(fig, Path(args.out), dpi=110)
+    C.save_figure(fig, Path(args.out), dpi=110)
     if args.json:
         Path(args.json).write_text(json.dumps(runs, indent=1) + "\n")
     for label, c in runs.items():
@@ -87,5 +83,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    from st_monodepth.cli import run_main
     run_main(main)

@@ -62,7 +62,7 @@ def test_tools_are_thin_files_calling_the_library():
 
 def test_no_script_or_test_patches_sys_path():
     pattern = re.compile(r"sys\.path\.(insert|append)|syspath_prepend")
-    files = [p for d in ("tools", "st_monodepth")
+    files = [p for d in ("tools", "experiments", "st_monodepth", "tests")
              for p in (REPO / d).rglob("*.py") if p != Path(__file__).resolve()]
     offenders = [f"{p.relative_to(REPO)}:{i}" for p in files
                  for i, line in enumerate(p.read_text().splitlines(), 1) if pattern.search(line)]

@@ -5,20 +5,31 @@ outputs, not results."""
 from __future__ import annotations
 
 import csv
+import functools
+import importlib.util
 import json
 import os
 import re
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "experiments"))
+from st_monodepth import experiments as C
+from st_monodepth.config import INTRINSICS_NAMES
+from st_monodepth.experiments import paper_results as P
 
-import _common as C  # noqa: E402
-import paper_results as P  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
+
+
+@functools.cache
+def script(name: str):
+    """``experiments/<name>.py`` as a module (the scripts import only the library)."""
+    spec = importlib.util.spec_from_file_location(f"experiments_{name}",
+                                                  REPO / "experiments" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 # Tiny network, as tests/test_training.py's TINY, as --set arguments.
 TINY_SET = ["data.height=32", "data.width=128", "model.num_blocks=4",
@@ -93,7 +104,7 @@ def test_paper_results_match_the_latex_tables():
         nums = [float(c) for c in cells[1:9]]
         expected = [v for m in P.TABLE2_METHODS for v in P.TABLE2[m][seq]]
         assert nums == expected, seq
-    for name in ("fx", "fy", "x0", "y0"):
+    for name in INTRINSICS_NAMES:
         token = {"fx": "($f_x$)", "fy": "($f_y$)", "x0": "($x_0$)", "y0": "($y_0$)"}[name]
         cells = _cells(line_with(token))
         mean, std = (float(x) for x in cells[1].split(r"$\pm$"))
@@ -104,7 +115,7 @@ def test_paper_results_match_the_latex_tables():
 
 
 # ------------------------------------------------------------------------------------------
-# _common helpers
+# st_monodepth.experiments
 # ------------------------------------------------------------------------------------------
 @pytest.fixture(scope="session")
 def tiny_data(tmp_path_factory) -> Path:
@@ -156,7 +167,7 @@ def test_ensure_synthetic_generates_once_and_reuses(tmp_path):
 
 
 def test_epoch_stats_and_crossing():
-    import loss_curves
+    loss_curves = script("loss_curves")
     recs = [{"step": s, "loss": float(10 - s), "time_s": 1.0 * s} for s in range(1, 9)]
     st = loss_curves.epoch_stats(recs, steps_per_epoch=4)
     assert st["loss"] == [7.5, 3.5] and st["seconds"] == [4.0, 4.0]
@@ -191,8 +202,7 @@ def test_kitti_splits_default_to_monodepth2_lists(kitti_shared, tmp_path):
 @pytest.mark.parametrize("name", ["table1", "table2", "intrinsics_study", "loss_curves",
                                   "figures"])
 def test_scripts_have_help(name, capsys):
-    import importlib
-    module = importlib.import_module(name)
+    module = script(name)
     with pytest.raises(SystemExit) as exc:
         module.parse_args(["--help"])
     assert exc.value.code == 0
@@ -224,7 +234,7 @@ def _csv(path: Path) -> list[dict]:
 
 
 def test_table1_smoke(tiny_data, workspace, capsys):
-    import table1
+    table1 = script("table1")
     assert table1.main(script_args(tiny_data, workspace, "--post-process")) == 0
     out = capsys.readouterr().out
     res = workspace["results"]
@@ -249,7 +259,7 @@ def test_table1_smoke(tiny_data, workspace, capsys):
 
 
 def test_table2_smoke_reuses_the_table1_run(tiny_data, workspace, capsys):
-    import table2
+    table2 = script("table2")
     assert table2.main(script_args(tiny_data, workspace)) == 0
     out = capsys.readouterr().out
     res = workspace["results"]
@@ -271,7 +281,7 @@ def test_table2_smoke_reuses_the_table1_run(tiny_data, workspace, capsys):
 # Two trainings each: 17-36 s measured on the shared 2-core machine, so marked slow.
 @pytest.mark.slow
 def test_intrinsics_study_smoke(tiny_data, workspace, capsys):
-    import intrinsics_study
+    intrinsics_study = script("intrinsics_study")
     assert intrinsics_study.main(script_args(tiny_data, workspace, "--runs", "2")) == 0
     capsys.readouterr()
     res = workspace["results"]
@@ -294,7 +304,7 @@ def test_intrinsics_study_smoke(tiny_data, workspace, capsys):
 
 @pytest.mark.slow
 def test_loss_curves_smoke(tiny_data, workspace, capsys):
-    import loss_curves
+    loss_curves = script("loss_curves")
     # 16 training samples / batch 2 = 8 steps per epoch; --steps is not passed.
     args = [a for a in script_args(tiny_data, workspace) if a not in ("--steps", "4")]
     assert loss_curves.main(args + ["--runs", "1", "--epochs", "2"]) == 0
@@ -317,7 +327,7 @@ def test_loss_curves_smoke(tiny_data, workspace, capsys):
 
 def test_figures_smoke(tiny_data, workspace, capsys):
     import cv2
-    import figures
+    figures = script("figures")
     assert figures.main(script_args(tiny_data, workspace, "--num-images", "2")) == 0
     out = capsys.readouterr().out
     assert "dense synthetic GT" in out
@@ -328,26 +338,25 @@ def test_figures_smoke(tiny_data, workspace, capsys):
 
 
 def test_demo_reports_the_first_step_from_which_the_running_mean_stays_within_tolerance():
-    import demo
     gt = 100.0
     ema = [130.0, 110.0, 102.0, 104.0, 101.0, 99.0, 100.5]     # leaves the band once at 104
     records = [{"step": 25 * (i + 1), "time_s": 10.0 * (i + 1), "fx_ema": v, "fx_gt": gt}
                for i, v in enumerate(ema)]
-    assert demo.first_step_staying_within(records, "fx", 0.03) == (125, 50.0)
-    assert demo.first_step_staying_within(records, "fx", 0.05) == (75, 30.0)
-    assert demo.first_step_staying_within(records[:4], "fx", 0.03) == (None, None)
-    assert demo.first_step_staying_within(records, "x0", 0.03) == (None, None)   # not logged
+    assert C.first_step_staying_within(records, "fx", 0.03) == (125, 50.0)
+    assert C.first_step_staying_within(records, "fx", 0.05) == (75, 30.0)
+    assert C.first_step_staying_within(records[:4], "fx", 0.03) == (None, None)
+    assert C.first_step_staying_within(records, "x0", 0.03) == (None, None)   # not logged
 
 
 def test_intrinsics_recovery_cameras_start_30_percent_off_and_the_table_reads_them():
-    import intrinsics_recovery as R
+    R = script("intrinsics_recovery")
     kitti_fx = 0.58                                     # KITTI's fx / W, as the generator scales it
     for name, (fx_frac, _, _, (lo, hi)) in R.CAMERAS.items():
         truth = kitti_fx if fx_frac is None else fx_frac
         assert min(abs(lo - truth), abs(hi - truth)) / truth >= 0.30, name
     row = {"camera": "wide", "steps": 10, "train_s": 120.0,
            **{n: {"initial": 100.0, "learned": 98.0, "gt": 97.0, "rel_error": 1 / 97,
-                  "bound_px": 20.0, "observable": False} for n in R.NAMES}}
+                  "bound_px": 20.0, "observable": False} for n in INTRINSICS_NAMES}}
     text = R.markdown([row], 300.0)
     assert "| wide | fx | 100.0 → 98.0 → 97.0 | +3 % | 1.0 % | 20 | no | 10 steps, 2.0 min |" in text
     with pytest.raises(ValueError, match="unknown camera"):

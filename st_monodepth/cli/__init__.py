@@ -36,6 +36,11 @@ def run_main(main) -> None:
         sys.exit(2)
 
 
+def quiet_tensorflow() -> None:
+    """TensorFlow's C++ log at warnings and above only; call before TensorFlow is imported."""
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+
+
 def add_config_args(parser: argparse.ArgumentParser, default: str = "paper") -> None:
     """``--config NAME_OR_PATH`` and the repeatable ``--set section.key=value``."""
     parser.add_argument("--config", default=default,

@@ -12,11 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
 from ..bench.suite import SIZES
-from . import run_main
+from . import quiet_tensorflow, run_main
 
 
 def parse_args(argv=None):
@@ -32,7 +31,7 @@ def parse_args(argv=None):
 
 def main(argv=None):
     args = parse_args(argv)
-    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    quiet_tensorflow()
     sizes = tuple(x.strip() for x in args.sizes.split(",") if x.strip()) if args.sizes else None
     from ..bench.suite import format_table, run
     report = run(quick=args.quick, tiny=args.tiny, trace_dir=args.trace, sizes=sizes)

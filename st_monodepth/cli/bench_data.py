@@ -18,7 +18,7 @@ import os
 import sys
 from pathlib import Path
 
-from . import run_main
+from . import quiet_tensorflow, run_main
 
 
 def parse_args(argv=None):
@@ -48,7 +48,7 @@ def main(argv=None):
         args.data = args.make_fake
     if not (args.data and args.split):
         raise ValueError("give --data and --split, or --make-fake DIR")
-    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    quiet_tensorflow()
     from ..bench.pipeline import pipeline_throughput
     from ..config import DataConfig
     from ..data.kitti import RawDataset
