@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from st_monodepth import experiments as C
 from st_monodepth.cli import quiet_tensorflow, run_main
