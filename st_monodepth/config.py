@@ -21,6 +21,7 @@ PRESET_DIR = Path(__file__).resolve().parent.parent / "experiments" / "configs"
 # package (command-line choices, the bench, validation) imports.
 Arch = Literal["combined", "separate"]
 MotionFeatures = Literal["flatten", "gap"]
+IntrinsicsMode = Literal["learned", "calibrated"]
 LrSchedule = Literal["constant", "exponential", "step"]
 Precision = Literal["auto", "float32", "mixed_bfloat16"]
 OnNonFinite = Literal["stop", "skip"]
@@ -33,6 +34,7 @@ ParameterGroup = Literal["encoder", "decoder", "pose_cnn", "motion_code", "trans
                          "rotation", "intrinsics"]
 ARCHS: tuple[str, ...] = get_args(Arch)
 MOTION_FEATURES: tuple[str, ...] = get_args(MotionFeatures)
+INTRINSICS_MODES: tuple[str, ...] = get_args(IntrinsicsMode)
 LR_SCHEDULES: tuple[str, ...] = get_args(LrSchedule)
 PRECISIONS: tuple[str, ...] = get_args(Precision)
 ON_NONFINITE: tuple[str, ...] = get_args(OnNonFinite)
@@ -97,6 +99,11 @@ class ModelConfig:
     init_fy_range: tuple[float, float] = (1.2, 2.6)
     init_x0_range: tuple[float, float] = (0.4, 0.6)
     init_y0_range: tuple[float, float] = (0.4, 0.6)
+    # "learned": the paper's method, K predicted by the intrinsics group. "calibrated": K from
+    # the dataset's calibration (a documented option for calibrated rigs, not the paper's
+    # method); the trainer fills `calibration` = (fx/W, fy/H, x0/W, y0/H) from the data.
+    intrinsics: IntrinsicsMode = "learned"
+    calibration: tuple[float, ...] = ()
 
 
 @dataclass
@@ -150,6 +157,9 @@ class TrainConfig:
     on_nonfinite: OnNonFinite = "stop"   # "stop" (keep last good checkpoint) or "skip" the batch
     strategy: Strategy = "default"
     jit_compile: bool = False         # compile the train step with XLA
+    # Steps the intrinsics self-diagnosis averages the predicted rotations over
+    # (st_monodepth/observability.py): RUN/observability.json and the verdict_* log fields.
+    observability_window: int = 200
 
 
 @dataclass

@@ -1,6 +1,6 @@
 import pytest
 
-from st_monodepth.config import (ARCHS, LR_SCHEDULES, MOTION_FEATURES, ON_NONFINITE, PRECISIONS,
+from st_monodepth.config import (ARCHS, INTRINSICS_MODES, LR_SCHEDULES, MOTION_FEATURES, ON_NONFINITE, PRECISIONS,
                                  STRATEGIES, Config, ConfigError, resolve_preset)
 
 
@@ -58,6 +58,7 @@ def test_unknown_section_in_yaml(tmp_path):
 
 @pytest.mark.parametrize("key, allowed", [
     ("model.arch", ARCHS), ("model.motion_features", MOTION_FEATURES),
+    ("model.intrinsics", INTRINSICS_MODES),
     ("train.lr_schedule", LR_SCHEDULES), ("train.precision", PRECISIONS),
     ("train.on_nonfinite", ON_NONFINITE), ("train.strategy", STRATEGIES),
 ])
