@@ -1,7 +1,8 @@
 import pytest
 
-from st_monodepth.config import (ARCHS, INTRINSICS_MODES, LR_SCHEDULES, MOTION_FEATURES, ON_NONFINITE, PRECISIONS,
-                                 STRATEGIES, Config, ConfigError, resolve_preset)
+from st_monodepth.config import (ARCHS, INTRINSICS_MODES, LR_SCHEDULES, MOTION_FEATURES,
+                                 ON_NONFINITE, PRECISIONS, STRATEGIES, Config, ConfigError,
+                                 resolve_preset)
 
 
 def test_presets_load_and_differ():
