@@ -23,16 +23,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-import _common  # noqa: E402
-
-NAMES = ("fx", "fy", "x0", "y0")
+from st_monodepth import experiments as C
+from st_monodepth.cli import run_main
+from st_monodepth.config import INTRINSICS_NAMES
 FOOTAGE = {"turning": None, "straight": 0.0}     # name -> yaw_rate (None: the profile's)
 SCENE_SEED = 5
 SIZE = dict(drives=8, frames=150, height=128, width=512, test_drives=2, val_drives=1,
@@ -58,7 +54,7 @@ def footage_dataset(name: str, data_root: Path) -> Path:
     from st_monodepth.data.synthetic import SyntheticConfig
     cfg = SyntheticConfig(seed=SCENE_SEED, yaw_rate=FOOTAGE[name],
                           workers=max(1, min(2, os.cpu_count() or 1)), **SIZE)
-    return _common.ensure_synthetic("cpu", root=data_root, cfg=cfg, name=f"observability_{name}")
+    return C.ensure_synthetic("cpu", root=data_root, cfg=cfg, name=f"observability_{name}")
 
 
 def check_footage(name: str, args) -> dict:
@@ -68,15 +64,11 @@ def check_footage(name: str, args) -> dict:
     from st_monodepth.evaluation import protocols
     from st_monodepth.config import Config
     from st_monodepth.data import kitti
-    from st_monodepth.export import export_run, load_predictor
     from st_monodepth.observability import DETERMINED, REPORT_FILE
     root = footage_dataset(name, Path(args.data_root))
     cfg = Config.load("cpu").override(args.overrides)
     run_dir = Path(args.runs_dir) / name
-    run = _common.train_or_reuse(run_dir / "run", cfg, root / "raw",
-                                 root / "splits" / "train_files.txt")
-    export_run(run_dir / "run", run_dir / "model")
-    predictor, meta = load_predictor(model=run_dir / "model")
+    run, predictor, meta = C.train_and_export(run_dir, cfg, root)
     train = kitti.read_split(root / "splits" / "train_files.txt")
     drives = sorted({e.drive for e in train})
     gt_rot = np.concatenate([evaluation.relative_poses_from_absolute(
@@ -86,7 +78,7 @@ def check_footage(name: str, args) -> dict:
     own = json.loads((run_dir / "run" / REPORT_FILE).read_text())["parameters"]
     learned = meta["intrinsics_train"]
     rows = {}
-    for i, n in enumerate(NAMES):
+    for i, n in enumerate(INTRINSICS_NAMES):
         truth = gt_side[n]["gt"]
         err = (learned[i] - truth) / truth
         self_b, gt_b = own[n]["bound_px"], gt_side[n]["bound_px"]
@@ -104,14 +96,9 @@ def check_footage(name: str, args) -> dict:
                    "far_off_not_determined": (verdict != DETERMINED
                                               if abs(err) > FAR_OFF else None)}
     return {"footage": name, "dataset": str(root), "steps": run.steps,
-            "train_s": _train_seconds(run_dir / "run"), "reused": run.reused,
+            "train_s": C.training_seconds(run_dir / "run"), "reused": run.reused,
             "gt_rotations": f"{len(gt_rot)} frame pairs of the {len(drives)} training drives",
             "params": rows}
-
-
-def _train_seconds(run_dir: Path) -> float:
-    from st_monodepth.training import read_jsonl
-    return read_jsonl(run_dir / "metrics.jsonl")[-1]["time_s"]
 
 
 def checks(results: list[dict]) -> list[tuple[str, bool]]:
@@ -176,7 +163,7 @@ def main(argv=None):
     results = [check_footage(n, args) for n in FOOTAGE]
     passed = checks(results)
     wall = time.perf_counter() - t0
-    report = _common.Report(
+    report = C.Report(
         "Observability verdict against what was learned: turning vs straight footage",
         protocol=[f"synthetic data: make_synthetic_kitti.py --seed {SCENE_SEED}, 8 drives x 150 "
                   "frames at 512x128; straight = --yaw-rate 0; combined network, cpu preset",
@@ -185,19 +172,18 @@ def main(argv=None):
                   f"{MAX_PAIRS} training pairs with the training drives' GT rotations and the "
                   "true intrinsics; learned: the exported intrinsics (what metric depth uses)",
                   "verdict: " + THRESHOLDS_TEXT,
-                  f"commit {_common.code_version()}; machine: {cpu_model()}, "
+                  f"commit {C.code_version()}; machine: {cpu_model()}, "
                   f"{os.cpu_count()} cores, Python {platform.python_version()}"])
     report.add("Results", markdown(results, passed, wall))
     out = Path(args.out)
-    _common.write_json(out / "observability_check.json",
+    C.write_json(out / "observability_check.json",
                        {"results": results, "checks": [{"check": c, "pass": ok}
                                                        for c, ok in passed],
                         "wall_s": wall, "overrides": args.overrides})
-    _common.write_text(out / "observability_check.md", report.markdown())
+    C.write_text(out / "observability_check.md", report.markdown())
     print(report.markdown())
     return 0 if all(ok for _, ok in passed) else 1
 
 
 if __name__ == "__main__":
-    from st_monodepth.cli import run_main
     run_main(main)

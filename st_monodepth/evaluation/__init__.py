@@ -23,7 +23,7 @@ evo's APE with Umeyama alignment.
 """
 from .depth import (DEPTH_METRIC_NAMES, EIGEN_CROP, GARG_CROP, crop_mask, depth_metrics, disparity_to_gt_depth,
                     evaluate_depth_set, garg_crop_mask, post_process_disparity, train_mean_baseline)
-from .intrinsics import INTRINSIC_NAMES, intrinsics_report, intrinsics_rows, observability_bound
+from .intrinsics import intrinsics_report, intrinsics_rows, observability_bound
 from .tables import format_latex_table, format_markdown_table, write_csv
 from .trajectory import (LoadedTrajectory, align_trajectory, ate5, ate5_from_relative, chain_relative_poses,
                          load_trajectory, pose_vectors_to_matrices, relative_poses_from_absolute, snippet_ate,
@@ -39,7 +39,7 @@ __all__ = [
     "trajectory_metrics", "align_trajectory", "ate5", "ate5_from_relative", "snippet_ate",
     "load_trajectory", "LoadedTrajectory", "write_kitti_poses", "write_tum_trajectory",
     # intrinsics
-    "INTRINSIC_NAMES", "observability_bound", "intrinsics_report", "intrinsics_rows",
+    "observability_bound", "intrinsics_report", "intrinsics_rows",
     # tables
     "format_markdown_table", "format_latex_table", "write_csv",
 ]
