@@ -6,7 +6,7 @@
 
 Writes DIR/raw (KITTI raw layout, calibration, Velodyne scans), DIR/gt (dense camera-2 depth
 as uint16 PNG metres*256 and camera-2 poses), DIR/odometry (test drives re-exported in the
-odometry layout), DIR/splits and DIR/meta.json. See st_monodepth/data/synthetic.py for the
+odometry layout), DIR/splits and DIR/meta.json. See docs/synthetic.md for the
 conventions. Everything except meta.json's "timing" is byte-identical for the same options.
 """
 from __future__ import annotations
