@@ -5,10 +5,12 @@
 
 Runs, on a tiny synthetic run in a scratch folder:
 
-1. the kill soak (``reliability_kill.py``): SIGKILL at random moments, resume each time;
-2. damaged checkpoints, 3. disk full, 4. non-finite values (``reliability_runs.py``);
-5. fuzzed parsers (``reliability_fuzz.py``, hypothesis);
-6. bad export and inference inputs (``reliability_inputs.py``);
+1. the kill soak (``kills``): SIGKILL at random moments, resume each time;
+2. damaged checkpoints, 3. disk full, 4. non-finite values (``runs``);
+5. fuzzed parsers (``fuzz``, hypothesis);
+6. bad export and inference inputs (``inputs``);
+
+(modules of ``st_monodepth.experiments.reliability``)
 
 and writes ``OUT/reliability.json`` (the counts, every case and what the code said) and
 ``OUT/reliability.md`` (the table). ``--quick`` is the short form: a few kills and fuzz cases.
@@ -19,16 +21,12 @@ import argparse
 import datetime as _dt
 import json
 import platform
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-import _common  # noqa: E402
-import reliability_runs as R  # noqa: E402
+from st_monodepth.experiments import code_version
+from st_monodepth.experiments.reliability import runs as R
 
 
 def parse_args(argv=None):
@@ -44,9 +42,7 @@ def parse_args(argv=None):
 
 def run_suite(work: Path, kills: int, steps: int, fuzz_cases: int, quick: bool,
               log=print) -> dict:
-    import reliability_fuzz as F
-    import reliability_inputs as I
-    import reliability_kill as K
+    from st_monodepth.experiments.reliability import fuzz as F, inputs as I, kills as K
     t0 = time.perf_counter()
     data = R.make_tiny_data(work / "data")
     sections, walls = {}, {}
@@ -78,7 +74,7 @@ def run_suite(work: Path, kills: int, steps: int, fuzz_cases: int, quick: bool,
         "steps_lost": kill["steps_lost"], "steps_repeated": kill["steps_repeated"],
         "weights_vs_uninterrupted_max_abs_diff": kill["weights_vs_uninterrupted"]["max_abs_diff"],
         "wall_s": round(time.perf_counter() - t0, 1), "wall_s_by_check": walls,
-        "commit": _common.code_version(), "machine": machine(),
+        "commit": code_version(), "machine": machine(),
         "date": _dt.date.today().isoformat(), "quick": quick, "details": sections,
     }
 

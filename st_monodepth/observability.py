@@ -39,6 +39,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .config import INTRINSICS_NAMES
+
 REPORT_FILE = "observability.json"   # in the run folder, written when training ends
 
 DETERMINED = "determined"
@@ -110,7 +112,7 @@ def diagnose(intrinsics: Sequence[float], width: float, height: float,
         n_pairs, verdict, rests_on}}``; ``relative_bound`` is the focal bound over the focal
         length for every parameter (the principal point inherits its axis's focal verdict).
     """
-    k = dict(zip(("fx", "fy", "x0", "y0"), (float(v) for v in intrinsics)))
+    k = dict(zip(INTRINSICS_NAMES, (float(v) for v in intrinsics)))
     sizes = {"width": float(width), "height": float(height)}
     out: dict[str, dict[str, Any]] = {}
     for name, (focal, axis, size_name) in _SOURCES.items():
@@ -142,7 +144,7 @@ def calibrated_report(intrinsics: Sequence[float]) -> dict[str, dict[str, Any]]:
     return {name: {"bound_px": None, "relative_bound": None, "r_rad": None,
                    "informative_pairs": None, "n_pairs": 0, "verdict": CALIBRATED,
                    "rests_on": "calibration", "value": float(v)}
-            for name, v in zip(("fx", "fy", "x0", "y0"), intrinsics)}
+            for name, v in zip(INTRINSICS_NAMES, intrinsics)}
 
 
 def metric_scale_warning(report: dict[str, dict[str, Any]]) -> str | None:

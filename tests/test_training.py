@@ -3,6 +3,7 @@ gradients of the paper's loss, and a small overfitting check."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -21,7 +22,6 @@ from st_monodepth.data.synthetic import SyntheticConfig, generate
 from st_monodepth.losses import total_loss
 from st_monodepth.model import build_model
 
-REPO = Path(__file__).resolve().parents[1]
 TINY = ["data.height=32", "data.width=128", "model.num_blocks=4", "model.width_multiplier=0.125",
         "model.fc_units=[32, 32]", "model.pose_cnn_widths=[4, 8, 8, 16, 16, 16, 16]",
         "loss.num_scales=3", "train.batch_size=2", "train.log_every=1", "train.val_every=0",
@@ -192,12 +192,11 @@ def test_mirrored_step_equals_single_device_step(synthetic_root, tmp_path):
         import sys, numpy as np, tensorflow as tf
         cpu = tf.config.list_physical_devices("CPU")[0]
         tf.config.set_logical_device_configuration(cpu, [tf.config.LogicalDeviceConfiguration()] * 2)
-        sys.path.insert(0, {str(REPO)!r}); sys.path.insert(0, {str(REPO / 'tests')!r})
-        from test_training import tiny_config
         from st_monodepth import training
+        from st_monodepth.config import Config
         from st_monodepth.data import kitti, pipeline
         from st_monodepth.model import build_model
-        cfg = tiny_config("train.clip_global_norm=1.0")
+        cfg = Config.from_dict({tiny_config("train.clip_global_norm=1.0").to_dict()!r})
         root = {str(synthetic_root)!r}
         ds = kitti.RawDataset(root + "/raw", root + "/splits/train_files.txt", cfg.data.src_offsets)
         data = pipeline.make_dataset(ds, cfg.data, 2, training=False, repeat=False)
@@ -242,14 +241,8 @@ def test_temporal_warmup_weight():
     assert w == [0.0, 0.0, 0.2, 0.6, 1.0, 1.0]
 
 
-def test_unknown_lr_group_is_rejected():
-    cfg = tiny_config("train.lr_multipliers={decoderr: 2.0}")
-    model = build_model(cfg.model, cfg.data.height, cfg.data.width)
-    with pytest.raises(ValueError, match="decoderr"):
-        training.make_optimizers(model, cfg.train)
-
-
-def test_group_beta_1_gets_its_own_optimiser_and_unknown_groups_are_rejected():
+def test_group_beta_1_gets_its_own_optimiser():
+    # (Unknown group names are rejected when the config loads: tests/test_config.py.)
     cfg = tiny_config("train.group_beta_1={intrinsics: 0.99}", "train.lr_multipliers={}",
                       "train.lr_start_steps={}")
     model = build_model(cfg.model, cfg.data.height, cfg.data.width)
@@ -257,9 +250,28 @@ def test_group_beta_1_gets_its_own_optimiser_and_unknown_groups_are_rejected():
     intr = {id(v) for v in model.parameter_groups()["intrinsics"]}
     by_beta = {float(opt.beta_1): {id(v) for v in vs} for opt, vs in opts}
     assert set(by_beta) == {cfg.train.beta_1, 0.99} and by_beta[0.99] == intr
-    bad = tiny_config("train.group_beta_1={intrinsic: 0.99}")
-    with pytest.raises(ValueError, match="group_beta_1.*intrinsic"):
-        training.make_optimizers(model, bad.train)
+
+
+def test_train_on_kitti_root_sets_the_steps_from_epochs_in_a_copy(synthetic_root, tmp_path,
+                                                                   monkeypatch):
+    seen = {}
+
+    class RecordingTrainer:       # stands in for the real one: only the config handed over
+        def __init__(self, cfg, *args, **kwargs):
+            seen["cfg"] = cfg
+
+        def fit(self, **kwargs):
+            return seen["cfg"].train.steps
+
+    monkeypatch.setattr(training, "Trainer", RecordingTrainer)
+    cfg = tiny_config("train.steps=7")
+    before = cfg.to_dict()
+    split = synthetic_root / "splits" / "train_files.txt"
+    n = len(kitti.RawDataset(synthetic_root / "raw", split, cfg.data.src_offsets))
+    steps = training.train_on_kitti_root(cfg, synthetic_root / "raw", split, tmp_path / "run",
+                                         epochs=2.0)
+    assert steps == seen["cfg"].train.steps == math.ceil(2.0 * n / cfg.train.batch_size) != 7
+    assert cfg.to_dict() == before and seen["cfg"].model == cfg.model
 
 
 @pytest.mark.slow   # XLA's compile alone is ~30 s here

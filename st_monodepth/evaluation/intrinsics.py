@@ -8,9 +8,8 @@ import numpy as np
 from evo.core import lie_algebra as evo_lie
 
 from .. import observability
+from ..config import INTRINSICS_NAMES
 from .trajectory import _nearest_rotation
-
-INTRINSIC_NAMES = ("fx", "fy", "x0", "y0")
 
 
 def _rotation_vectors(rotations: np.ndarray) -> np.ndarray:
@@ -117,7 +116,7 @@ def intrinsics_report(learned: np.ndarray, gt: Sequence[float],
     source = {"fx": ("fx", "r_y"), "fy": ("fy", "r_x"), "x0": ("fx", "r_y"),
               "y0": ("fy", "r_x")}
     report: dict[str, dict[str, Any]] = {}
-    for i, name in enumerate(INTRINSIC_NAMES):
+    for i, name in enumerate(INTRINSICS_NAMES):
         entry: dict[str, Any] = {
             "learned": float(mean[i]), "learned_std": float(std[i]), "gt": float(gt_v[i]),
             "error_px": float(mean[i] - gt_v[i]),
@@ -140,4 +139,4 @@ def intrinsics_report(learned: np.ndarray, gt: Sequence[float],
 def intrinsics_rows(report: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
     """Table rows (one per parameter) from :func:`intrinsics_report`, for the formatters."""
     return [{"parameter": name, **report[name]}
-            for name in INTRINSIC_NAMES if name in report]
+            for name in INTRINSICS_NAMES if name in report]

@@ -8,15 +8,12 @@ from __future__ import annotations
 
 import json
 import shutil
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import reliability_runs as R  # noqa: E402
+from . import runs as R
 
 
 def tiny_export(work: Path) -> Path:

@@ -1,6 +1,5 @@
 """Reliability checks on a tiny training run, in process: damaged checkpoints, a full disk and
-non-finite values (``experiments/reliability.py`` runs them; the kill soak is
-``reliability_kill.py``).
+non-finite values (``experiments/reliability.py`` runs them; the kill soak is ``kills.py``).
 
 Each check returns ``{"tried": n, "passed": m, "cases": [...]}``; a case records what was
 done to the run, what the code said, and whether that is what the issue asks for.
@@ -19,10 +18,9 @@ from typing import Callable
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
+from ...rundir import RunDir
 
-from st_monodepth.rundir import RunDir  # noqa: E402
+REPO = Path(__file__).resolve().parents[3]
 
 # The smallest network the pipeline accepts at a size the tiny synthetic drives have. Every
 # step logged and a checkpoint every 2 steps, so that a kill or a fault always has a

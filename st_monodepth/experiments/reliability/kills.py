@@ -22,10 +22,8 @@ import threading
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import reliability_runs as R  # noqa: E402
-from st_monodepth.rundir import RunDir  # noqa: E402
+from ...rundir import RunDir
+from . import runs as R
 
 PHASES = ("step", "checkpoint", "metrics", "export")
 
@@ -113,8 +111,8 @@ def worker(argv: list[str]) -> int:
 
 
 def _spawn(run: Path, data: Path, steps: int, model: Path, fault: tuple = ()) -> int:
-    cmd = [sys.executable, __file__, "worker", str(run), str(data), str(steps), str(model),
-           *map(str, fault)]
+    cmd = [sys.executable, "-m", __name__, "worker", str(run), str(data), str(steps),
+           str(model), *map(str, fault)]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=900,
                        env={**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3"})
     if r.returncode not in (0, -signal.SIGKILL):
@@ -211,4 +209,4 @@ def check_kills(work: Path, data: Path, kills: int = 24, steps: int = 60, seed: 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "worker":
         sys.exit(worker(sys.argv[2:]))
-    sys.exit("usage: reliability_kill.py worker RUN DATA STEPS MODEL [PHASE NTH DELAY_S]")
+    sys.exit(f"usage: python -m {__spec__.name} worker RUN DATA STEPS MODEL [PHASE NTH DELAY_S]")
