@@ -15,7 +15,7 @@ from conftest import default_image, write_image
 from st_monodepth.config import DataConfig
 from st_monodepth.data import kitti as K
 from st_monodepth.data.kitti import RawDataset
-from st_monodepth.data.pipeline import (augment_sample, epoch_permutation, make_dataset,
+from st_monodepth.data.pipeline import (Shard, augment_sample, epoch_permutation, make_dataset,
                                         make_preprocessed_cache, resize_image)
 
 REPO = Path(__file__).resolve().parents[1]
@@ -94,6 +94,37 @@ def test_resume_with_skip_batches_sees_the_same_batches(two_drives):
     ev2 = take(make_dataset(ds, cfg, 2, training=False, skip_batches=4), 2)
     np.testing.assert_array_equal(ev2[0]["left"], ev[4]["left"])
     np.testing.assert_array_equal(ev2[1]["left"], ev[5]["left"])
+
+
+def test_worker_shards_are_disjoint_slices_of_the_one_process_batches(two_drives):
+    _, ds = two_drives
+    cfg = cfg_(augment_color=True, augment_prob=0.5, augment_flip=True)
+    whole = take(make_dataset(ds, cfg, 4, training=True, seed=3, return_index=True, skip_batches=1), 7)
+    # 2 workers x 1 replica, and 1 worker of 2 with 2 local replicas (batches served in turn).
+    for count, replicas in ((2, 1), (2, 2)):
+        per = 4 // (count * replicas)
+        shards = [take(make_dataset(ds, cfg, 4, training=True, seed=3, return_index=True,
+                                    skip_batches=1, shard=Shard(count, w, replicas)), 7 * replicas)
+                  for w in range(count)]
+        for b, want in enumerate(whole):
+            parts = [x for s in shards for x in s[b * replicas:(b + 1) * replicas]]
+            assert all(len(x["index"]) == per for x in parts)
+            for k in KEYS | {"index", "position"}:
+                np.testing.assert_array_equal(np.concatenate([x[k] for x in parts]), want[k])
+    # Positions 4..32 span four epochs of 7 samples: every position is read by one worker only,
+    # and each epoch's 7 positions cover every sample once across the workers.
+    halves = [take(make_dataset(ds, cfg, 4, training=True, seed=3, return_index=True,
+                                skip_batches=1, shard=Shard(2, w, 1)), 7) for w in range(2)]
+    seen = {int(p): (w, int(i)) for w, h in enumerate(halves) for x in h
+            for p, i in zip(x["position"], x["index"])}
+    assert sorted(seen) == list(range(4, 32))
+    for e in range(1, 4):
+        assert sorted(seen[p][1] for p in range(7 * e, 7 * e + 7)) == list(range(7))
+    assert {w for w, _ in seen.values()} == {0, 1}
+    with pytest.raises(ValueError, match="batch_size=4 does not split into 3 worker"):
+        make_dataset(ds, cfg, 4, shard=Shard(3, 0, 1))
+    with pytest.raises(ValueError, match="whole global batches"):
+        make_dataset(ds, cfg, 4, training=False, repeat=False, shard=Shard(2, 0, 1))
 
 
 def _fit_colour(x, y):

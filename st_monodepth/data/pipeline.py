@@ -18,6 +18,11 @@ Decisions worth knowing:
   where an uninterrupted run's batch ``n`` is — images, order and augmentation.
   Because only indices are shuffled, the permutation is exact (an infinite shuffle buffer);
   ``cfg.shuffle_buffer`` is therefore not needed and not used.
+* Several workers (:class:`Shard`): worker ``w`` of ``N`` takes the ``w``-th of ``N`` equal,
+  contiguous slices of every global batch's positions and loads only those samples, so the
+  workers' shards are disjoint, an epoch's ``n`` positions are covered once across them, and
+  the global batch ``b`` (the workers' slices in worker order) is the one-process batch ``b``
+  sample for sample, augmentation included.
 * Decoding: PNG/JPEG files are decoded with OpenCV (which releases the GIL) inside
   ``tf.numpy_function``, so unreadable files raise the same errors as
   :func:`st_monodepth.data.kitti.read_image`, naming the file. The uint8 -> float
@@ -51,7 +56,7 @@ from st_monodepth.data.kitti import RawDataset, read_image
 log = logging.getLogger(__name__)
 
 __all__ = ["make_dataset", "make_preprocessed_cache", "epoch_permutation", "resize_image",
-           "augment_sample", "CACHE_FORMAT"]
+           "augment_sample", "Shard", "WHOLE", "CACHE_FORMAT"]
 
 CACHE_FORMAT = 1
 FLIP_PROB = 0.5          # monodepth's flip probability (independent of cfg.augment_prob)
@@ -267,9 +272,34 @@ class _Decoder:
         return np.stack([self.one(int(i)) for i in ids])
 
 
+@dataclasses.dataclass(frozen=True)
+class Shard:
+    """One input pipeline's part of every global batch: slice ``index`` of ``count`` equal,
+    contiguous slices, served as ``local_replicas`` consecutive per-replica batches (a worker
+    with several devices feeds them in turn, which keeps the replicas in global order)."""
+    count: int
+    index: int
+    local_replicas: int
+
+    def replica_batch(self, batch_size: int) -> int:
+        """The per-replica batch of a global ``batch_size``; refuses a batch that does not split."""
+        if not (self.count >= 1 and 0 <= self.index < self.count and self.local_replicas >= 1):
+            raise ValueError(f"{self} is not a shard (need count >= 1, 0 <= index < count, "
+                             "local_replicas >= 1)")
+        parts = self.count * self.local_replicas
+        if batch_size % parts:
+            raise ValueError(f"train.batch_size={batch_size} does not split into {self.count} "
+                             f"worker(s) x {self.local_replicas} replica(s)")
+        return batch_size // parts
+
+
+WHOLE = Shard(1, 0, 1)   # one input pipeline for the whole global batch
+
+
 def make_dataset(dataset: RawDataset, cfg: DataConfig, batch_size: int, training: bool = True,
                  seed: int = 0, repeat: bool = True, skip_batches: int = 0,
-                 validate: bool | None = None, return_index: bool = False) -> tf.data.Dataset:
+                 validate: bool | None = None, return_index: bool = False,
+                 shard: Shard = WHOLE) -> tf.data.Dataset:
     """Batches of ``dataset`` in the design.md batch format (see the module docstring).
 
     ``training``: shuffle (per-epoch permutation) and augment; otherwise samples come in
@@ -279,6 +309,9 @@ def make_dataset(dataset: RawDataset, cfg: DataConfig, batch_size: int, training
     ``validate``: run ``dataset.validate()`` first (default: when ``cfg.skip_unreadable``,
     so that bad samples are removed and counted before the order is fixed).
     ``return_index``: add ``index`` (sample index) and ``position`` (stream position) keys.
+    ``shard``: this worker's slice of every global batch of ``batch_size``, in batches of
+    ``shard.replica_batch(batch_size)`` (only with ``training`` or ``repeat``, where every
+    global batch is whole).
     ``cfg.num_parallel_calls <= 0`` means AUTOTUNE.
     """
     if batch_size < 1:
@@ -347,9 +380,19 @@ def make_dataset(dataset: RawDataset, cfg: DataConfig, batch_size: int, training
         stream = tf.data.Dataset.range(start, _MAX_EPOCHS if repeat else n)
         positions = stream.map(lambda k: (k, k % n))
 
+    out_batch = shard.replica_batch(batch_size)
+    if shard != WHOLE:
+        if not (training or repeat):
+            raise ValueError("a sharded dataset needs whole global batches (training or repeat)")
+        lo = shard.index * out_batch * shard.local_replicas
+        hi = lo + out_batch * shard.local_replicas
+        # Slice the positions before any sample is loaded: a worker reads only its own samples.
+        positions = positions.batch(batch_size, drop_remainder=True).map(
+            lambda k, i: (k[lo:hi], i[lo:hi])).unbatch()
+
     calls = cfg.num_parallel_calls if cfg.num_parallel_calls > 0 else tf.data.AUTOTUNE
     ds = positions.map(sample, num_parallel_calls=calls, deterministic=True)
-    ds = ds.batch(batch_size, drop_remainder=training or repeat)
+    ds = ds.batch(out_batch, drop_remainder=training or repeat)
     ds = ds.prefetch(tf.data.AUTOTUNE)
     opts = tf.data.Options()
     opts.deterministic = True
