@@ -124,6 +124,9 @@ class TrainConfig:
     keep_checkpoints: int = 3
     on_nonfinite: str = "stop"        # "stop" (keep last good checkpoint) or "skip" the batch
     strategy: str = "default"         # "default", "mirrored" or "multiworker"
+    # multiworker: how long a task waits for every task of TF_CONFIG to join before it names
+    # the missing ones and exits (hosts of a cluster job rarely start within the same minute).
+    cluster_timeout_s: float = 600.0
     jit_compile: bool = False         # compile the train step with XLA
 
 

@@ -74,9 +74,11 @@ def set_precision(policy: str) -> str:
     return resolved
 
 
-def make_strategy(name: str) -> tf.distribute.Strategy:
+def make_strategy(name: str, cluster_timeout_s: float | None = None) -> tf.distribute.Strategy:
     """``default`` (one device), ``mirrored`` (all local GPUs, or all logical CPUs when there
-    are no GPUs) or ``multiworker`` (hosts described by the ``TF_CONFIG`` environment)."""
+    are no GPUs) or ``multiworker`` (hosts described by the ``TF_CONFIG`` environment, see
+    :mod:`st_monodepth.cluster`; ``cluster_timeout_s`` bounds the wait for every task and is
+    required for it)."""
     if name == "default":
         return tf.distribute.get_strategy()
     if name == "mirrored":
@@ -84,8 +86,6 @@ def make_strategy(name: str) -> tf.distribute.Strategy:
         devices = [d.name for d in gpus] or [d.name for d in tf.config.list_logical_devices("CPU")]
         return tf.distribute.MirroredStrategy(devices)
     if name == "multiworker":
-        if "TF_CONFIG" not in os.environ:
-            raise ValueError("train.strategy=multiworker needs the TF_CONFIG environment variable "
-                             "describing the cluster (see the TensorFlow distributed guide)")
-        return tf.distribute.MultiWorkerMirroredStrategy()
+        from .cluster import multiworker_strategy
+        return multiworker_strategy(cluster_timeout_s)
     raise ValueError(f"train.strategy must be one of {STRATEGIES}, got {name!r}")

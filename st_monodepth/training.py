@@ -11,12 +11,19 @@ Batch and learning-rate semantics under ``tf.distribute``: ``train.batch_size`` 
 over its share, and the gradients are summed and divided by N, i.e. the update is the gradient
 of the mean loss over the global batch. The learning rate therefore means the same thing for
 any number of replicas; scale it yourself if you scale the global batch.
+
+Several hosts (``multiworker``, :mod:`st_monodepth.cluster`): the replicas are every device of
+every worker, each worker reads its own slice of each global batch (``pipeline.Shard``), only
+the chief writes the run folder (config, ``metrics.jsonl``, TensorBoard, validation, data info,
+checkpoints), and every worker resumes from the chief's checkpoints.
 """
 from __future__ import annotations
 
 import json
 import math
 import os
+import re
+import shutil
 import signal
 import sys
 import time
@@ -29,6 +36,7 @@ import tensorflow as tf
 import keras
 
 from .config import Config, TrainConfig
+from . import cluster
 from . import losses as losses_lib
 from .runtime import make_strategy, set_precision  # noqa: F401  (re-exported)
 
@@ -222,7 +230,11 @@ class TrainStep:
             i += len(vs)
 
     def _distributed_apply(self, grads):
-        self.strategy.run(self._replica_apply, args=(grads,))
+        def apply(grads):
+            # MultiWorkerMirroredStrategy's all-reduce inside optimizer.apply needs tensors
+            # placed on the replica's device, which the function's inputs are not.
+            self._replica_apply([tf.identity(g) for g in grads])
+        self.strategy.run(apply, args=(grads,))
 
     def __call__(self, batch, temporal_weight: float):
         """Returns ``(terms, mean intrinsics, finite)``; the update is applied iff finite."""
@@ -327,7 +339,9 @@ class Trainer:
     ``make_train_data(skip_batches)`` must return an (infinitely repeating) dataset of global
     batches in the documented layout that starts ``skip_batches`` batches into the
     deterministic stream; that is how a resumed run sees exactly the batches an uninterrupted
-    one would have. ``make_val_data()`` returns a finite dataset (or None).
+    one would have. On several workers it is called as ``make_train_data(skip_batches,
+    shard=pipeline.Shard(...))`` and returns this worker's per-replica batches of the same
+    stream. ``make_val_data()`` returns a finite dataset (or None); only the chief validates.
     """
 
     def __init__(self, cfg: Config, run_dir: str | os.PathLike,
@@ -341,7 +355,8 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.make_train_data, self.make_val_data = make_train_data, make_val_data
         self.precision = set_precision(cfg.train.precision)   # "auto" resolved
-        self.strategy = strategy or make_strategy(cfg.train.strategy)
+        self.strategy = strategy or make_strategy(cfg.train.strategy, cfg.train.cluster_timeout_s)
+        self.role = cluster.role_of(self.strategy)
         n = self.strategy.num_replicas_in_sync
         if cfg.train.batch_size % n:
             raise ValueError(f"train.batch_size={cfg.train.batch_size} is not divisible by the "
@@ -360,7 +375,8 @@ class Trainer:
         for i, (opt, _) in enumerate(self.optimizers):
             ckpt_objects[f"optimizer_{i}"] = opt
         self.checkpoint = tf.train.Checkpoint(**ckpt_objects)
-        self.manager = tf.train.CheckpointManager(self.checkpoint, self.run_dir / "checkpoints",
+        self.manager = tf.train.CheckpointManager(self.checkpoint,
+                                                  cluster.checkpoint_dir(self.run_dir, self.role),
                                                   max_to_keep=cfg.train.keep_checkpoints)
         self.train_step = TrainStep(self.model, self.optimizers, cfg, self.strategy)
         self.eval_step = make_eval_step(self.model, cfg)
@@ -371,17 +387,38 @@ class Trainer:
     # -- checkpoints ---------------------------------------------------------------------------
     def restore(self) -> int:
         """Restore the latest checkpoint (if any); returns the step it holds."""
-        latest = self.manager.latest_checkpoint
-        if latest is None:
-            return 0
-        self.checkpoint.restore(latest).assert_existing_objects_matched()
+        latest = self._chief_checkpoint()
+        if latest is not None:
+            self.checkpoint.restore(latest).assert_existing_objects_matched()
         step = int(self.step_var.numpy())
-        _truncate_jsonl(self.metrics_path, step)
-        _truncate_jsonl(self.val_path, step)
+        if self.role.num_workers > 1:
+            self._agree_on_step(step)
+        if self.role.is_chief and latest is not None:
+            _truncate_jsonl(self.metrics_path, step)
+            _truncate_jsonl(self.val_path, step)
         return step
 
+    def _chief_checkpoint(self) -> str | None:
+        # Every worker resumes from the chief's checkpoints; its own are scratch.
+        return tf.train.latest_checkpoint(str(self.run_dir / "checkpoints"))
+
+    def _agree_on_step(self, step: int) -> None:
+        """A worker that cannot see the chief's checkpoints would start again from step 0."""
+        local = tf.constant(step, tf.int64)
+        low, high = (int(self.strategy.reduce(op, self.strategy.run(lambda: local), axis=None))
+                     for op in (tf.distribute.ReduceOp.MIN, tf.distribute.ReduceOp.MAX))
+        if low != high:
+            raise RuntimeError(
+                f"the workers restored different steps ({low} to {high}; this is worker "
+                f"{self.role.worker_id}, at step {step}): {self.run_dir / 'checkpoints'} must be "
+                "on a file system every host sees")
+
     def save(self) -> str:
-        return self.manager.save(checkpoint_number=int(self.step_var.numpy()))
+        path = self.manager.save(checkpoint_number=int(self.step_var.numpy()))
+        if not self.role.is_chief:
+            # TF's multi-worker rule: every task saves, only the chief's copy is kept.
+            shutil.rmtree(cluster.scratch_dir(self.run_dir, self.role), ignore_errors=True)
+        return path
 
     # -- the loop ------------------------------------------------------------------------------
     def _on_signal(self, signum, frame):
@@ -398,28 +435,30 @@ class Trainer:
         cfg = self.cfg
         total = int(steps if steps is not None else cfg.train.steps)
         start = self.restore() if resume else 0
-        if not resume and self.manager.latest_checkpoint is not None:
+        if not resume and self._chief_checkpoint() is not None:
             raise FileExistsError(f"{self.run_dir} already holds checkpoints; pass --resume to "
                                   "continue that run or choose another --out")
-        if not resume:
+        chief = self.role.is_chief
+        if not resume and chief:
             for p in (self.metrics_path, self.val_path):
                 p.unlink(missing_ok=True)
-        cfg.save(self.run_dir / "config.yaml")
-        writer = tf.summary.create_file_writer(str(self.run_dir / "tensorboard"))
-        dataset = self.make_train_data(start)
-        dist = self.strategy.experimental_distribute_dataset(dataset)
-        iterator = iter(dist)
+        if chief:
+            cfg.save(self.run_dir / "config.yaml")
+            writer = tf.summary.create_file_writer(str(self.run_dir / "tensorboard"))
+        else:
+            writer = tf.summary.create_noop_writer()
+        iterator = iter(self._distributed_train_data(start))
         old_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         bar = Progress(total, start, every=cfg.train.log_every) if progress else None
         t0 = time.perf_counter()
         step = start
         stopped = "completed"
-        log_file = open(self.metrics_path, "a")
+        log_file = open(self.metrics_path if chief else os.devnull, "a")
         try:
             while step < total:
-                batch = next(iterator)
+                batch = self._cluster_call(step, next, iterator)
                 tw = temporal_weight_at(step, cfg.loss)
-                terms, intr, finite = self.train_step(batch, tw)
+                terms, intr, finite = self._cluster_call(step, self.train_step, batch, tw)
                 if not bool(finite.numpy()):
                     if cfg.train.on_nonfinite == "skip":
                         record = {"step": step + 1, "skipped_nonfinite": True}
@@ -440,7 +479,7 @@ class Trainer:
                 self.step_var.assign(step)
                 intr_np = intr.numpy()
                 self._update_ema(intr_np, step)
-                if step % cfg.train.log_every == 0 or step == total:
+                if chief and (step % cfg.train.log_every == 0 or step == total):
                     record = self._record(step, terms, intr_np, batch, tw, time.perf_counter() - t0)
                     log_file.write(json.dumps(record) + "\n")
                     log_file.flush()
@@ -450,7 +489,8 @@ class Trainer:
                 if bar:
                     bar.update(step, f"loss {float(terms['loss'].numpy()):.4f} "
                                      f"fx {intr_np[0]:.1f} x0 {intr_np[2]:.1f}")
-                if self.make_val_data and cfg.train.val_every and step % cfg.train.val_every == 0:
+                if (chief and self.make_val_data and cfg.train.val_every
+                        and step % cfg.train.val_every == 0):
                     self.validate(step, writer)
                 if cfg.train.checkpoint_every and step % cfg.train.checkpoint_every == 0:
                     self.save()
@@ -468,6 +508,30 @@ class Trainer:
                 signal.signal(s, h)
         return TrainResult(self.run_dir, step, stopped, self.intrinsics_ema.numpy().tolist(),
                            time.perf_counter() - t0)
+
+    def _distributed_train_data(self, start: int):
+        from .data import pipeline
+        if self.role.num_workers == 1:
+            return self.strategy.experimental_distribute_dataset(self.make_train_data(start))
+
+        def shard_data(ctx: tf.distribute.InputContext):
+            shard = pipeline.Shard(ctx.num_input_pipelines, ctx.input_pipeline_id,
+                                   ctx.num_replicas_in_sync // ctx.num_input_pipelines)
+            return self.make_train_data(start, shard=shard)
+        return self.strategy.distribute_datasets_from_function(shard_data)
+
+    def _cluster_call(self, step: int, fn, *args):
+        """``fn(*args)``; a task of the cluster that stopped is reported as such (the distributed
+        iterator and the step both run collectives, so either can see it first)."""
+        try:
+            return fn(*args)
+        except tf.errors.UnavailableError as e:
+            # TensorFlow's first two lines say which task and why; the rest is its op trace.
+            why = re.sub(r"\{\{.*?\}\}\s*", "", " ".join(e.message.splitlines()[:2]))[:300]
+            raise RuntimeError(
+                f"worker {self.role.worker_id} lost the cluster during step {step + 1}: another "
+                f"task stopped ({why}). Restart every task with --resume to continue from the "
+                f"last checkpoint, {self._chief_checkpoint()}") from e
 
     def _record(self, step, terms, intr, batch, tw, elapsed) -> dict[str, Any]:
         lr = float(LearningRate.from_train_config(self.cfg.train)(step - 1).numpy())
@@ -573,8 +637,17 @@ def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | 
     if val_split:
         val_set = kitti.RawDataset(data_root, kitti.read_split(val_split), cfg.data.src_offsets,
                                    skip_unreadable=cfg.data.skip_unreadable)
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+
+    def train_data(skip_batches: int, shard: pipeline.Shard = pipeline.WHOLE):
+        return pipeline.make_dataset(train_set, cfg.data, cfg.train.batch_size, training=True,
+                                     seed=cfg.train.seed, repeat=True, skip_batches=skip_batches,
+                                     shard=shard)
+
+    def val_data():
+        return pipeline.make_dataset(val_set, cfg.data, cfg.train.batch_size, training=False,
+                                     seed=0, repeat=False)
+
+    trainer = Trainer(cfg, run_dir, train_data, val_data if val_set else None, strategy=strategy)
     info = {"data_root": str(data_root), "split": str(split), "val_split": str(val_split or ""),
             "n_train_samples": len(train_set), "n_val_samples": len(val_set) if val_set else 0,
             "baseline_m": float(np.mean([s.baseline_m for s in train_set.samples])),
@@ -582,15 +655,6 @@ def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | 
                 [s.calib.intrinsics_at(cfg.data.width, cfg.data.height)
                  for s in train_set.samples], axis=0).tolist(),
             "steps_per_epoch": int(math.ceil(len(train_set) / cfg.train.batch_size))}
-    _atomic_write(run_dir / "data_info.json", json.dumps(info, indent=2))
-
-    def train_data(skip_batches: int):
-        return pipeline.make_dataset(train_set, cfg.data, cfg.train.batch_size, training=True,
-                                     seed=cfg.train.seed, repeat=True, skip_batches=skip_batches)
-
-    def val_data():
-        return pipeline.make_dataset(val_set, cfg.data, cfg.train.batch_size, training=False,
-                                     seed=0, repeat=False)
-
-    trainer = Trainer(cfg, run_dir, train_data, val_data if val_set else None, strategy=strategy)
+    if trainer.role.is_chief:
+        _atomic_write(trainer.run_dir / "data_info.json", json.dumps(info, indent=2))
     return trainer.fit(resume=resume, progress=progress, log_fn=log_fn)

@@ -170,3 +170,13 @@ def bfloat16_policy():
         yield
     finally:
         keras.mixed_precision.set_global_policy("float32")
+
+
+@pytest.fixture(scope="session")
+def synthetic_root(tmp_path_factory) -> Path:
+    """A tiny synthetic KITTI-layout root (3 drives of 10 frames at 128x32) for training runs."""
+    from st_monodepth.data.synthetic import SyntheticConfig, generate
+    out = tmp_path_factory.mktemp("synthetic")
+    generate(out, SyntheticConfig(drives=3, frames=10, height=32, width=128, test_drives=1,
+                                  val_drives=1, seed=3), log=None)
+    return out

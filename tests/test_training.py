@@ -17,7 +17,6 @@ import tensorflow as tf
 from st_monodepth import training
 from st_monodepth.config import Config
 from st_monodepth.data import kitti, pipeline
-from st_monodepth.data.synthetic import SyntheticConfig, generate
 from st_monodepth.losses import total_loss
 from st_monodepth.model import build_model
 
@@ -30,14 +29,6 @@ TINY = ["data.height=32", "data.width=128", "model.num_blocks=4", "model.width_m
 
 def tiny_config(*extra) -> Config:
     return Config.load("cpu").override(TINY + list(extra))
-
-
-@pytest.fixture(scope="session")
-def synthetic_root(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("synthetic")
-    generate(out, SyntheticConfig(drives=3, frames=10, height=32, width=128, test_drives=1,
-                                  val_drives=1, seed=3), log=None)
-    return out
 
 
 def _trainer(cfg, root, run_dir, poison_step=None):
