@@ -404,14 +404,19 @@ class Trainer:
 
     def _agree_on_step(self, step: int) -> None:
         """A worker that cannot see the chief's checkpoints would start again from step 0."""
-        local = tf.constant(step, tf.int64)
-        low, high = (int(self.strategy.reduce(op, self.strategy.run(lambda: local), axis=None))
-                     for op in (tf.distribute.ReduceOp.MIN, tf.distribute.ReduceOp.MAX))
-        if low != high:
+        @tf.function
+        def sums(s):
+            # ReduceOp has no MIN/MAX: every step is equal iff n * sum(s^2) == sum(s)^2.
+            ctx = tf.distribute.get_replica_context()
+            return ctx.all_reduce(tf.distribute.ReduceOp.SUM, tf.stack([s, s * s]))
+        total, squares = (float(v) for v in self.strategy.experimental_local_results(
+            self.strategy.run(sums, args=(tf.constant(step, tf.float64),)))[0])
+        if self.strategy.num_replicas_in_sync * squares != total ** 2:
             raise RuntimeError(
-                f"the workers restored different steps ({low} to {high}; this is worker "
-                f"{self.role.worker_id}, at step {step}): {self.run_dir / 'checkpoints'} must be "
-                "on a file system every host sees")
+                f"the workers restored different steps (this is worker {self.role.worker_id}, at "
+                f"step {step}; the mean over the replicas is "
+                f"{total / self.strategy.num_replicas_in_sync:g}): "
+                f"{self.run_dir / 'checkpoints'} must be on a file system every host sees")
 
     def save(self) -> str:
         path = self.manager.save(checkpoint_number=int(self.step_var.numpy()))

@@ -260,15 +260,16 @@ def checkpoint_tensors(run: Path, step: int) -> dict[str, np.ndarray]:
 
 
 def differences(run: Path, reference: Path, steps: int) -> tuple[float, float]:
-    """(largest relative loss difference over steps 1..steps, largest absolute difference of
-    any checkpointed tensor at ``steps``); both runs log every step exactly once."""
+    """(largest relative loss difference over steps 1..steps, largest difference of any
+    checkpointed tensor at ``steps``, relative to the tensor's largest magnitude where that is
+    above 1, as for the intrinsics mean of ~100 px); both runs log every step exactly once."""
     got, want = (training.read_jsonl(r / "metrics.jsonl") for r in (run, reference))
     assert [r["step"] for r in got] == [r["step"] for r in want] == list(range(1, STEPS + 1))
     a, b = (np.array([r["loss"] for r in x[:steps]]) for x in (got, want))
     ta, tb = checkpoint_tensors(run, steps), checkpoint_tensors(reference, steps)
     assert sorted(ta) == sorted(tb) and len(ta) > 50
     return (float(np.max(np.abs(a - b) / np.abs(b))),
-            max(float(np.max(np.abs(ta[k] - tb[k]))) for k in ta))
+            max(float(np.max(np.abs(ta[k] - tb[k])) / max(1.0, np.max(np.abs(tb[k])))) for k in ta))
 
 
 def run_files(run: Path) -> set[str]:
