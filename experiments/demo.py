@@ -12,14 +12,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
+import math
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-import _common  # noqa: E402
+from st_monodepth import experiments as C
 
 
 def parse_args(argv=None):
@@ -38,7 +35,7 @@ def _fmt(v, nd=3):
 
 def depth_figure(path: Path, image, pred, gt_dense):
     import numpy as np
-    plt = _common.setup_matplotlib()
+    plt = C.setup_matplotlib()
     vmax = float(np.percentile(gt_dense[gt_dense > 0], 95)) if np.any(gt_dense > 0) else 40.0
     fig, axes = plt.subplots(3, 1, figsize=(7, 5.2))
     for ax, data, title in zip(axes, (image, pred, np.where(gt_dense > 0, gt_dense, np.nan)),
@@ -51,11 +48,11 @@ def depth_figure(path: Path, image, pred, gt_dense):
             fig.colorbar(im, ax=ax, fraction=0.025, pad=0.01)
         ax.set_title(title, fontsize=9)
         ax.axis("off")
-    _common.save_figure(fig, path, dpi=110)
+    C.save_figure(fig, path, dpi=110)
 
 
 def trajectory_figure(path: Path, gt, pred, title):
-    plt = _common.setup_matplotlib()
+    plt = C.setup_matplotlib()
     fig, ax = plt.subplots(figsize=(4.6, 4.6))
     ax.plot(gt[:, 0, 3], gt[:, 2, 3], "k-", label="ground truth")
     ax.plot(pred[:, 0, 3], pred[:, 2, 3], "r--", label="predicted (SE(3)-aligned)")
@@ -64,13 +61,14 @@ def trajectory_figure(path: Path, gt, pred, title):
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
-    _common.save_figure(fig, path, dpi=110)
+    C.save_figure(fig, path, dpi=110)
 
 
 def main(argv=None):
     args = parse_args(argv)
     import numpy as np
-    from st_monodepth import evaluation, protocols
+    from st_monodepth import evaluation
+    from st_monodepth.evaluation import protocols
     from st_monodepth.config import Config
     from st_monodepth.data import kitti
     from st_monodepth.export import export_run, load_predictor
@@ -83,10 +81,10 @@ def main(argv=None):
 
     # 1. Data ------------------------------------------------------------------------------
     t0 = time.perf_counter()
-    syn_cfg = _common.default_synthetic("cpu")
+    syn_cfg = C.default_synthetic("cpu")
     if args.synthetic_frames:
         syn_cfg.frames = args.synthetic_frames
-    root = _common.ensure_synthetic("cpu", root=args.data_root, cfg=syn_cfg,
+    root = C.ensure_synthetic("cpu", root=args.data_root, cfg=syn_cfg,
                                     name=None if not args.synthetic_frames else
                                     f"synthetic_cpu_{args.synthetic_frames}f")
     raw, splits = root / "raw", root / "splits"
@@ -98,7 +96,7 @@ def main(argv=None):
     if args.steps:
         cfg.train.steps = args.steps
     t0 = time.perf_counter()
-    run = _common.train_or_reuse(out / "run", cfg, raw, splits / "train_files.txt",
+    run = C.train_or_reuse(out / "run", cfg, raw, splits / "train_files.txt",
                                  val_split=splits / "val_files.txt")
     timings["train_s"] = time.perf_counter() - t0
 
@@ -113,11 +111,11 @@ def main(argv=None):
     depth = protocols.evaluate_depth(predictor, meta, raw, test, keep_predictions=True)
     depth_med = protocols.evaluate_depth(predictor, meta, raw, test, median_scaling=True)
     train_entries = kitti.read_split(splits / "train_files.txt")
-    baseline = _common.train_mean_row(root, train_entries, test)
+    baseline = C.train_mean_row(root, train_entries, test)
     odom = protocols.evaluate_odometry(predictor, root / "odometry",
                                        sorted(p.name for p in (root / "odometry" / "sequences").iterdir()),
                                        out_dir=out / "trajectories")
-    intrinsics = _common.intrinsics_on_test_drives(root, predictor, meta, test)
+    intrinsics = C.intrinsics_on_test_drives(root, predictor, meta, test)
     intr_reports = intrinsics["per_drive"]
     timings["evaluate_s"] = time.perf_counter() - t0
 
@@ -147,26 +145,24 @@ def main(argv=None):
     print(report)
 
 
-def first_step_staying_within(records, name: str, tolerance: float = 0.03):
-    """``(step, time_s)`` of the first logged step from which the running mean of intrinsic
-    ``name`` (``{name}_ema``, what export stores) stays within ``tolerance`` (relative) of the
-    ground truth in every later record; ``(None, None)`` if it never settles."""
-    found = (None, None)
-    for r in reversed([r for r in records if f"{name}_ema" in r and f"{name}_gt" in r]):
-        if abs(r[f"{name}_ema"] - r[f"{name}_gt"]) > tolerance * abs(r[f"{name}_gt"]):
-            break
-        found = (r["step"], r.get("time_s"))
-    return found
-
-
 def _convergence(run_dir: Path) -> dict:
     from st_monodepth.training import read_jsonl
     records = read_jsonl(run_dir / "metrics.jsonl")
     out = {}
     for name in ("fx", "x0"):
-        step, t = first_step_staying_within(records, name)
+        step, t = C.first_step_staying_within(records, name)
         out[name] = {"step": step, "time_s": t}
     return out
+
+
+def _self_diagnosis(run_dir: Path) -> dict:
+    """The training run's own verdict per parameter (``RUN/observability.json``)."""
+    from st_monodepth.observability import REPORT_FILE
+    path = run_dir / REPORT_FILE
+    if not path.is_file():
+        return {}
+    return {k: {"verdict": v["verdict"], "relative_bound": v["relative_bound"]}
+            for k, v in json.loads(path.read_text())["parameters"].items()}
 
 
 def _summary(cfg, run, depth, depth_med, baseline, odom, intr_mean, infer, timings):
@@ -180,10 +176,16 @@ def _summary(cfg, run, depth, depth_med, baseline, odom, intr_mean, infer, timin
                          for s, m in odom.items()},
             "intrinsics": intr_mean, "inference_frames": infer["frames"],
             "within_3_percent_from": _convergence(Path(run.run_dir)),
+            "self_diagnosis": _self_diagnosis(Path(run.run_dir)),
             "timings_s": timings}
 
 
+def _pct(rel) -> str:
+    return "no rotation" if rel is None or not math.isfinite(rel) else f"{100 * rel:.0f} %"
+
+
 def _report(s, depth, odom, intr_reports):
+    from st_monodepth.observability import THRESHOLDS_TEXT
     lines = ["# st_monodepth demo report", "",
              f"Synthetic KITTI-format data, combined model, `cpu` preset at {s['resolution']}, "
              f"{s['steps']} steps. Wall time {s['timings_s']['total_s'] / 60:.1f} min "
@@ -214,11 +216,18 @@ def _report(s, depth, odom, intr_reports):
                      f"{m['ate5_mean']:.4f} ± {m['ate5_std']:.4f} |")
     lines += ["", "![trajectory](trajectory.png)", "",
               f"## Intrinsics (pixels at {s['resolution']}; mean over the test drives' pairs)", "",
-              "| | learned | ground truth | rel. error | bound δ (eq. 9, px) | observable (bound < 5 %) |",
-              "|---|---|---|---|---|---|"]
+              "| | learned | ground truth | rel. error | bound δ (eq. 9, px) | verdict from GT "
+              "rotations | self-diagnosed in training |",
+              "|---|---|---|---|---|---|---|"]
+    diag = s.get("self_diagnosis", {})
     for k, v in s["intrinsics"].items():
+        own = diag.get(k, {})
+        own_text = (f"{own['verdict']} ({_pct(own['relative_bound'])})" if own else "-")
         lines.append(f"| {k} | {v['learned']:.1f} | {v['gt']:.1f} | {100 * v['rel_error']:.1f} % | "
-                     f"{v['bound_px']:.1f} | {'yes' if v['observable'] else 'no'} |")
+                     f"{v['bound_px']:.1f} | {v['verdict']} ({_pct(v['relative_bound'])}) | "
+                     f"{own_text} |")
+    lines += ["", "Verdicts (`st_monodepth/observability.py`): the eq. 9 bound relative to the "
+              "focal length, in brackets; " + THRESHOLDS_TEXT + "."]
     lines += ["", f"Inference: {s['inference_frames']} frames of a held-out drive through the "
               "exported SavedModel -> `inference/` (16-bit depth PNGs, KITTI/TUM trajectories, "
               "intrinsics.json).", ""]
