@@ -305,7 +305,7 @@ def test_only_the_chief_writes_the_run_folder(two_worker_run):
     events = [f for f in files if f.startswith("tensorboard/")]
     assert len(events) == 1
     assert files == ckpts | {"checkpoints/checkpoint", "config.yaml", "data_info.json",
-                             "metrics.jsonl", events[0]}
+                             "metrics.jsonl", "observability.json", events[0]}
     assert training.read_jsonl(run / "metrics.jsonl")[-1]["step"] == STEPS
 
 
