@@ -25,6 +25,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import re
 import select
 import signal
 import socket
@@ -225,6 +226,35 @@ def role_of(strategy) -> Role:
     task = ClusterTask({j: tuple(a) for j, a in spec.items() if j in TRAINING_JOBS},
                        resolver.task_type, int(resolver.task_id))
     return Role(task.worker_id, task.num_workers)
+
+
+def agree_on_step(strategy, role: Role, step: int, checkpoints: Path) -> None:
+    """Refuse to train on when the workers restored different steps: a worker that cannot see
+    the chief's checkpoints would start again from step 0."""
+    import tensorflow as tf
+
+    @tf.function
+    def sums(s):
+        # ReduceOp has no MIN/MAX: every step is equal iff n * sum(s^2) == sum(s)^2.
+        ctx = tf.distribute.get_replica_context()
+        return ctx.all_reduce(tf.distribute.ReduceOp.SUM, tf.stack([s, s * s]))
+    total, squares = (float(v) for v in strategy.experimental_local_results(
+        strategy.run(sums, args=(tf.constant(step, tf.float64),)))[0])
+    n = strategy.num_replicas_in_sync
+    if n * squares != total ** 2:
+        raise RuntimeError(f"the workers restored different steps (this is worker "
+                           f"{role.worker_id}, at step {step}; the mean over the replicas is "
+                           f"{total / n:g}): {checkpoints} must be on a file system every host sees")
+
+
+def lost_cluster_error(role: Role, step: int, message: str, last_checkpoint: str | None) -> RuntimeError:
+    """The error of a task whose peer stopped during ``step`` (TensorFlow's UnavailableError
+    ``message``), saying how to go on."""
+    # TensorFlow's first two lines say which task and why; the rest is its op trace.
+    why = re.sub(r"\{\{.*?\}\}\s*", "", " ".join(message.splitlines()[:2]))[:300]
+    return RuntimeError(f"worker {role.worker_id} lost the cluster during step {step}: another "
+                        f"task stopped ({why}). Restart every task with --resume to continue "
+                        f"from the last checkpoint, {last_checkpoint}")
 
 
 def checkpoint_dir(run_dir: str | os.PathLike, role: Role) -> Path:

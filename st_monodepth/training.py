@@ -23,7 +23,6 @@ import dataclasses
 import json
 import math
 import os
-import re
 import shutil
 import signal
 import sys
@@ -407,7 +406,7 @@ class Trainer:
             self.checkpoint.restore(latest).assert_existing_objects_matched()
         step = int(self.step_var.numpy())
         if self.role.num_workers > 1:
-            self._agree_on_step(step)
+            cluster.agree_on_step(self.strategy, self.role, step, self.run_dir / "checkpoints")
         if self.role.is_chief and latest is not None:
             _truncate_jsonl(self.metrics_path, step)
             _truncate_jsonl(self.val_path, step)
@@ -419,22 +418,6 @@ class Trainer:
     def _chief_checkpoint(self) -> str | None:
         # Every worker resumes from the chief's checkpoints; its own are scratch.
         return tf.train.latest_checkpoint(str(self.run_dir / "checkpoints"))
-
-    def _agree_on_step(self, step: int) -> None:
-        """A worker that cannot see the chief's checkpoints would start again from step 0."""
-        @tf.function
-        def sums(s):
-            # ReduceOp has no MIN/MAX: every step is equal iff n * sum(s^2) == sum(s)^2.
-            ctx = tf.distribute.get_replica_context()
-            return ctx.all_reduce(tf.distribute.ReduceOp.SUM, tf.stack([s, s * s]))
-        total, squares = (float(v) for v in self.strategy.experimental_local_results(
-            self.strategy.run(sums, args=(tf.constant(step, tf.float64),)))[0])
-        if self.strategy.num_replicas_in_sync * squares != total ** 2:
-            raise RuntimeError(
-                f"the workers restored different steps (this is worker {self.role.worker_id}, at "
-                f"step {step}; the mean over the replicas is "
-                f"{total / self.strategy.num_replicas_in_sync:g}): "
-                f"{self.run_dir / 'checkpoints'} must be on a file system every host sees")
 
     def save(self) -> str:
         path = self.manager.save(checkpoint_number=int(self.step_var.numpy()))
@@ -573,12 +556,8 @@ class Trainer:
         try:
             return fn(*args)
         except tf.errors.UnavailableError as e:
-            # TensorFlow's first two lines say which task and why; the rest is its op trace.
-            why = re.sub(r"\{\{.*?\}\}\s*", "", " ".join(e.message.splitlines()[:2]))[:300]
-            raise RuntimeError(
-                f"worker {self.role.worker_id} lost the cluster during step {step + 1}: another "
-                f"task stopped ({why}). Restart every task with --resume to continue from the "
-                f"last checkpoint, {self._chief_checkpoint()}") from e
+            raise cluster.lost_cluster_error(self.role, step + 1, e.message,
+                                             self._chief_checkpoint()) from e
 
     def _record(self, step, terms, intr, batch, tw, elapsed) -> dict[str, Any]:
         lr = float(LearningRate.from_train_config(self.cfg.train)(step - 1).numpy())

@@ -142,6 +142,19 @@ def test_watchdog_names_the_silent_task_and_kills_the_waiting_process():
             fine.kill()
 
 
+def test_a_lost_peer_is_one_line_that_says_how_to_go_on():
+    message = ("{{function_node __wrapped__CollectiveReduceV2_device_/job:chief/replica:0/task:0}} "
+               "Collective ops is aborted by: Error reported from /job:worker/task:0: The "
+               "following tasks are unhealthy (stopped sending heartbeats):\n"
+               "/job:worker/replica:0/task:0\nThe tasks have crashed. [Op:CollectiveReduceV2]")
+    e = cluster.lost_cluster_error(cluster.Role(0, 2), 6, message, "RUN/checkpoints/ckpt-4")
+    assert str(e) == ("worker 0 lost the cluster during step 6: another task stopped (Collective "
+                      "ops is aborted by: Error reported from /job:worker/task:0: The following "
+                      "tasks are unhealthy (stopped sending heartbeats): "
+                      "/job:worker/replica:0/task:0). Restart every task with --resume to "
+                      "continue from the last checkpoint, RUN/checkpoints/ckpt-4")
+
+
 def test_only_the_chief_writes_the_run_folder(tmp_path):
     chief, worker = cluster.Role(0, 2), cluster.Role(1, 2)
     assert cluster.role_of(tf.distribute.get_strategy()) == cluster.Role(0, 1)

@@ -15,7 +15,7 @@ import tensorflow as tf
 from st_monodepth import export, inference, training
 from st_monodepth.data import kitti, pipeline
 
-from test_training import synthetic_root, tiny_config  # noqa: F401  (session fixture)
+from test_training import tiny_config
 
 REPO = Path(__file__).resolve().parents[1]
 
