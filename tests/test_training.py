@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from st_monodepth import observability, training
+from st_monodepth import cluster, observability, training
 from st_monodepth.config import Config
 from st_monodepth.data import kitti, pipeline
 from st_monodepth.losses import total_loss
@@ -183,7 +183,7 @@ def test_mirrored_step_equals_single_device_step(synthetic_root, tmp_path):
         import sys, numpy as np, tensorflow as tf
         cpu = tf.config.list_physical_devices("CPU")[0]
         tf.config.set_logical_device_configuration(cpu, [tf.config.LogicalDeviceConfiguration()] * 2)
-        from st_monodepth import training
+        from st_monodepth import cluster, training
         from st_monodepth.config import Config
         from st_monodepth.data import kitti, pipeline
         from st_monodepth.model import build_model
@@ -248,8 +248,12 @@ def test_train_on_kitti_root_sets_the_steps_from_epochs_in_a_copy(synthetic_root
     seen = {}
 
     class RecordingTrainer:       # stands in for the real one: only the config handed over
-        def __init__(self, cfg, *args, **kwargs):
+        role = cluster.Role(0, 1)  # a one-process run's chief, which writes data_info.json
+
+        def __init__(self, cfg, run_dir, *args, **kwargs):
             seen["cfg"] = cfg
+            self.run_dir = Path(run_dir)
+            self.run_dir.mkdir(parents=True)
 
         def fit(self, **kwargs):
             return seen["cfg"].train.steps
