@@ -156,6 +156,9 @@ class TrainConfig:
     keep_checkpoints: int = 3
     on_nonfinite: OnNonFinite = "stop"   # "stop" (keep last good checkpoint) or "skip" the batch
     strategy: Strategy = "default"
+    # multiworker: how long a task waits for every task of TF_CONFIG to join before it names
+    # the missing ones and exits (hosts of a cluster job rarely start within the same minute).
+    cluster_timeout_s: float = 600.0
     jit_compile: bool = False         # compile the train step with XLA
     # Steps the intrinsics self-diagnosis averages the predicted rotations over
     # (st_monodepth/observability.py): RUN/observability.json and the verdict_* log fields.
