@@ -728,5 +728,5 @@ def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | 
             "intrinsics_gt_at_working_resolution": calibration.tolist(),
             "steps_per_epoch": int(math.ceil(len(train_set) / cfg.train.batch_size))}
     if trainer.role.is_chief:
-        trainer.run.write_data_info(info)
+        RunDir(trainer.run_dir).write_data_info(info)
     return trainer.fit(resume=resume, progress=progress, log_fn=log_fn)
