@@ -146,8 +146,8 @@ def main(argv=None):
 
 
 def _convergence(run_dir: Path) -> dict:
-    from st_monodepth.training import read_jsonl
-    records = read_jsonl(run_dir / "metrics.jsonl")
+    from st_monodepth.rundir import RunDir, read_jsonl
+    records = read_jsonl(RunDir(run_dir).metrics)
     out = {}
     for name in ("fx", "x0"):
         step, t = C.first_step_staying_within(records, name)
@@ -157,8 +157,8 @@ def _convergence(run_dir: Path) -> dict:
 
 def _self_diagnosis(run_dir: Path) -> dict:
     """The training run's own verdict per parameter (``RUN/observability.json``)."""
-    from st_monodepth.observability import REPORT_FILE
-    path = run_dir / REPORT_FILE
+    from st_monodepth.rundir import RunDir
+    path = RunDir(run_dir).observability
     if not path.is_file():
         return {}
     return {k: {"verdict": v["verdict"], "relative_bound": v["relative_bound"]}

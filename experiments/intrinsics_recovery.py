@@ -61,7 +61,7 @@ def camera_dataset(name: str, data_root: Path) -> Path:
 def run_camera(name: str, args) -> dict:
     from st_monodepth.config import Config
     from st_monodepth.data import kitti
-    from st_monodepth.training import read_jsonl
+    from st_monodepth.rundir import RunDir, read_jsonl
     _, _, train_seed, fx_range = CAMERAS[name]
     root = camera_dataset(name, Path(args.data_root))
     cfg = Config.load("cpu").override(
@@ -71,7 +71,7 @@ def run_camera(name: str, args) -> dict:
     run, predictor, meta = C.train_and_export(run_dir, cfg, root)
     test = kitti.read_split(root / "splits" / "test_files.txt")
     intr = C.intrinsics_on_test_drives(root, predictor, meta, test)["mean"]
-    records = read_jsonl(run_dir / "run" / "metrics.jsonl")
+    records = read_jsonl(RunDir(run_dir / "run").metrics)
     return {"camera": name, "dataset": str(root), "train_seed": train_seed, "steps": run.steps,
             "train_s": C.training_seconds(run_dir / "run"), "reused": run.reused,
             **{n: {"initial": records[0][n], **intr[n]} for n in INTRINSICS_NAMES}}

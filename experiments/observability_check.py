@@ -64,7 +64,8 @@ def check_footage(name: str, args) -> dict:
     from st_monodepth.evaluation import protocols
     from st_monodepth.config import Config
     from st_monodepth.data import kitti
-    from st_monodepth.observability import DETERMINED, REPORT_FILE
+    from st_monodepth.observability import DETERMINED
+    from st_monodepth.rundir import RunDir
     root = footage_dataset(name, Path(args.data_root))
     cfg = Config.load("cpu").override(args.overrides)
     run_dir = Path(args.runs_dir) / name
@@ -75,7 +76,7 @@ def check_footage(name: str, args) -> dict:
         kitti.read_poses(root / "gt" / d / "poses.txt"))[:, :3, :3] for d in drives])
     gt_side = protocols.evaluate_intrinsics(predictor, meta, root / "raw", train,
                                             gt_rotations=gt_rot, max_pairs=MAX_PAIRS)
-    own = json.loads((run_dir / "run" / REPORT_FILE).read_text())["parameters"]
+    own = json.loads(RunDir(run_dir / "run").observability.read_text())["parameters"]
     learned = meta["intrinsics_train"]
     rows = {}
     for i, n in enumerate(INTRINSICS_NAMES):

@@ -15,6 +15,8 @@ from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 import yaml
 
+from .errors import STError
+
 PRESET_DIR = Path(__file__).resolve().parent.parent / "experiments" / "configs"
 
 # The closed sets of names. Each is written once, here; the tuples are what the rest of the
@@ -154,7 +156,9 @@ class TrainConfig:
     val_batches: int = 8
     checkpoint_every: int = 1000
     keep_checkpoints: int = 3
-    on_nonfinite: OnNonFinite = "stop"   # "stop" (keep last good checkpoint) or "skip" the batch
+    # "stop" (keep the last good checkpoint) or "skip" the batch; anything else is refused at
+    # load, since a misspelt value must not silently mean "stop".
+    on_nonfinite: OnNonFinite = "stop"
     strategy: Strategy = "default"
     # multiworker: how long a task waits for every task of TF_CONFIG to join before it names
     # the missing ones and exits (hosts of a cluster job rarely start within the same minute).
@@ -188,13 +192,13 @@ class Config:
 
     def save(self, path: str | os.PathLike) -> None:
         """Write atomically so a crash never leaves half a config in a run folder."""
-        path = Path(path)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(self.to_yaml())
-        os.replace(tmp, path)
+        from .rundir import atomic_write_text
+        atomic_write_text(path, self.to_yaml())
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> "Config":
+        if d is not None and not isinstance(d, dict):
+            raise ConfigError(f"a config must be a mapping of sections, got {d!r:.80}")
         d = dict(d or {})
         cfg = cls()
         sections = {s.name for s in dataclasses.fields(cls)}
@@ -216,15 +220,18 @@ class Config:
     def load(cls, name_or_path: str | os.PathLike) -> "Config":
         """Load a preset name (``paper``, ``cpu``) or a YAML file path."""
         path = resolve_preset(name_or_path)
-        text = path.read_text()
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as e:
+            raise ConfigError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from None
         try:
             d = yaml.safe_load(text)
         except yaml.YAMLError as e:
-            raise ConfigError(f"{path}: not valid YAML: {e}") from e
+            raise ConfigError(f"{path}: not valid YAML: {e}") from None
         try:
             return cls.from_dict(d)
         except ConfigError as e:
-            raise ConfigError(f"{path}{_line_of(text, str(e))}: {e}") from e
+            raise ConfigError(f"{path}{_line_of(text, str(e))}: {e}") from None
 
     def override(self, assignments: list[str] | tuple[str, ...]) -> "Config":
         """Apply ``section.key=value`` strings in place (value parsed as YAML); returns self."""
@@ -243,7 +250,7 @@ class Config:
         return self
 
 
-class ConfigError(ValueError):
+class ConfigError(STError, ValueError):
     """A configuration file or override that does not fit the schema."""
 
 

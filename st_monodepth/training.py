@@ -39,11 +39,15 @@ from .config import INTRINSICS_NAMES, LR_SCHEDULES, Config, TrainConfig
 from . import cluster
 from . import losses as losses_lib
 from . import observability
+from .checkpoints import has_checkpoint_files, make_manager, restore_newest_good
+from .errors import DiskFullError, STError, is_disk_full
+from .rundir import RunDir, append_jsonl, atomic_write_text, read_jsonl
 from .runtime import make_strategy, set_precision  # noqa: F401  (re-exported)
 
 
-class NonFiniteLossError(RuntimeError):
-    """Raised when a step produces a non-finite loss or gradient and on_nonfinite='stop'."""
+class NonFiniteLossError(STError, RuntimeError):
+    """Raised when a step produces a non-finite loss or gradient and on_nonfinite='stop', or
+    when weights about to be checkpointed are not finite."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -262,6 +266,15 @@ class TrainStep:
         return fn.get_concrete_function(batch, tf.constant(temporal_weight, tf.float32))
 
 
+def _warn(message: str) -> None:
+    print(message, file=sys.stderr)
+
+
+def _all_finite(v) -> bool:
+    value = np.asarray(v.numpy())
+    return not np.issubdtype(value.dtype, np.floating) or bool(np.all(np.isfinite(value)))
+
+
 def make_eval_step(model, cfg: Config):
     """Loss terms and mean predicted intrinsics on a batch, in inference mode."""
     @tf.function(jit_compile=False, reduce_retracing=True)
@@ -276,25 +289,12 @@ def make_eval_step(model, cfg: Config):
 # --------------------------------------------------------------------------------------------
 # Run folder helpers
 # --------------------------------------------------------------------------------------------
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def read_jsonl(path: str | os.PathLike) -> list[dict]:
-    path = Path(path)
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-
-
 def _truncate_jsonl(path: Path, last_step: int) -> None:
     """On resume, drop records logged after the checkpoint we restart from, so the log has
     neither a gap nor a repeat."""
     if path.exists():
         kept = [r for r in read_jsonl(path) if r.get("step", -1) <= last_step]
-        _atomic_write(path, "".join(json.dumps(r) + "\n" for r in kept))
+        atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in kept))
 
 
 class Progress:
@@ -361,8 +361,8 @@ class Trainer:
                  model_builder: Callable | None = None):
         from .model import build_model
         self.cfg = cfg
-        self.run_dir = Path(run_dir)
-        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.run = RunDir(run_dir).create()
+        self.run_dir = self.run.path
         self.make_train_data, self.make_val_data = make_train_data, make_val_data
         self.precision = set_precision(cfg.train.precision)   # "auto" resolved
         self.strategy = strategy or make_strategy(cfg.train.strategy, cfg.train.cluster_timeout_s)
@@ -385,14 +385,14 @@ class Trainer:
         for i, (opt, _) in enumerate(self.optimizers):
             ckpt_objects[f"optimizer_{i}"] = opt
         self.checkpoint = tf.train.Checkpoint(**ckpt_objects)
-        self.manager = tf.train.CheckpointManager(self.checkpoint,
-                                                  cluster.checkpoint_dir(self.run_dir, self.role),
-                                                  max_to_keep=cfg.train.keep_checkpoints)
+        self.manager = make_manager(self.checkpoint,
+                                    cluster.checkpoint_dir(self.run_dir, self.role),
+                                    cfg.train.keep_checkpoints, report=_warn)
         self.train_step = TrainStep(self.model, self.optimizers, cfg, self.strategy)
         self.eval_step = make_eval_step(self.model, cfg)
-        self.metrics_path = self.run_dir / "metrics.jsonl"
-        self.val_path = self.run_dir / "val_metrics.jsonl"
-        self.observability_path = self.run_dir / observability.REPORT_FILE
+        self.metrics_path = self.run.metrics
+        self.val_path = self.run.val_metrics
+        self.observability_path = self.run.observability
         self.diagnosis = observability.SelfDiagnosis(
             cfg.train.observability_window, cfg.train.batch_size * len(cfg.data.src_offsets),
             cfg.data.width, cfg.data.height)
@@ -400,13 +400,18 @@ class Trainer:
 
     # -- checkpoints ---------------------------------------------------------------------------
     def restore(self) -> int:
-        """Restore the latest checkpoint (if any); returns the step it holds."""
-        latest = self._chief_checkpoint()
-        if latest is not None:
-            self.checkpoint.restore(latest).assert_existing_objects_matched()
+        """Restore the newest of the chief's checkpoints that loads (damaged ones are
+        reported and skipped, and moved aside by the chief); returns the step it holds, 0 for a
+        folder without checkpoints."""
+        latest = restore_newest_good(self.checkpoint, self.run.checkpoints, report=_warn,
+                                     move_damaged=self.role.is_chief)
+        if self.role.is_chief and latest is not None and latest != self.manager.latest_checkpoint:
+            # The manager still lists what was moved aside; rebuild it from the files.
+            self.manager = make_manager(self.checkpoint, self.run.checkpoints,
+                                        self.cfg.train.keep_checkpoints, report=_warn)
         step = int(self.step_var.numpy())
         if self.role.num_workers > 1:
-            cluster.agree_on_step(self.strategy, self.role, step, self.run_dir / "checkpoints")
+            cluster.agree_on_step(self.strategy, self.role, step, self.run.checkpoints)
         if self.role.is_chief and latest is not None:
             _truncate_jsonl(self.metrics_path, step)
             _truncate_jsonl(self.val_path, step)
@@ -417,14 +422,40 @@ class Trainer:
 
     def _chief_checkpoint(self) -> str | None:
         # Every worker resumes from the chief's checkpoints; its own are scratch.
-        return tf.train.latest_checkpoint(str(self.run_dir / "checkpoints"))
+        return tf.train.latest_checkpoint(str(self.run.checkpoints))
 
     def save(self) -> str:
-        path = self.manager.save(checkpoint_number=int(self.step_var.numpy()))
+        """Checkpoint the current state. Refuses non-finite weights (a NaN must never reach
+        a checkpoint); a full disk raises :class:`DiskFullError` and leaves the previous
+        checkpoints as they were (the manager deletes old ones only after a complete save)."""
+        step = int(self.step_var.numpy())
+        bad = [v.path for v in self.checkpoint_variables() if not _all_finite(v)]
+        if bad:
+            raise NonFiniteLossError(
+                f"step {step}: non-finite values in {', '.join(bad[:3])}"
+                f"{' ...' if len(bad) > 3 else ''}; checkpoint not written. Last good "
+                f"checkpoint: {self.manager.latest_checkpoint}")
+        try:
+            path = self.manager.save(checkpoint_number=step)
+        except (tf.errors.OpError, OSError) as e:
+            if not is_disk_full(e):
+                raise
+            raise DiskFullError(
+                28, f"disk full while writing the step-{step} checkpoint in "
+                    f"{self.run.checkpoints}; the previous checkpoint "
+                    f"{self.manager.latest_checkpoint} is still valid: free space and "
+                    "--resume") from None
         if not self.role.is_chief:
             # TF's multi-worker rule: every task saves, only the chief's copy is kept.
             shutil.rmtree(cluster.scratch_dir(self.run_dir, self.role), ignore_errors=True)
         return path
+
+    def checkpoint_variables(self) -> list[tf.Variable]:
+        """The model's weights, the optimisers' slots and the intrinsics running mean."""
+        out = list(self.model.weights) + [self.intrinsics_ema]
+        for opt, _ in self.optimizers:
+            out.extend(opt.variables)
+        return out
 
     # -- the loop ------------------------------------------------------------------------------
     def _on_signal(self, signum, frame):
@@ -441,7 +472,7 @@ class Trainer:
         cfg = self.cfg
         total = int(steps if steps is not None else cfg.train.steps)
         start = self.restore() if resume else 0
-        if not resume and self._chief_checkpoint() is not None:
+        if not resume and has_checkpoint_files(self.run.checkpoints):
             raise FileExistsError(f"{self.run_dir} already holds checkpoints; pass --resume to "
                                   "continue that run or choose another --out")
         chief = self.role.is_chief
@@ -449,8 +480,8 @@ class Trainer:
             for p in (self.metrics_path, self.val_path):
                 p.unlink(missing_ok=True)
         if chief:
-            cfg.save(self.run_dir / "config.yaml")
-            writer = tf.summary.create_file_writer(str(self.run_dir / "tensorboard"))
+            cfg.save(self.run.config)
+            writer = tf.summary.create_file_writer(str(self.run.tensorboard))
         else:
             writer = tf.summary.create_noop_writer()
         iterator = iter(self._distributed_train_data(start))
@@ -469,8 +500,7 @@ class Trainer:
                 if not bool(finite.numpy()):
                     if cfg.train.on_nonfinite == "skip":
                         record = {"step": step + 1, "skipped_nonfinite": True}
-                        log_file.write(json.dumps(record) + "\n")
-                        log_file.flush()
+                        append_jsonl(log_file, record, self.metrics_path)
                         step += 1
                         self.step_var.assign(step)
                         continue
@@ -490,8 +520,7 @@ class Trainer:
                                              for k in observability.SelfDiagnosis.FIELDS})
                 if chief and (step % cfg.train.log_every == 0 or step == total):
                     record = self._record(step, terms, intr_np, batch, tw, time.perf_counter() - t0)
-                    log_file.write(json.dumps(record) + "\n")
-                    log_file.flush()
+                    append_jsonl(log_file, record, self.metrics_path)
                     self._tensorboard(writer, record, step, batch)
                     if log_fn:
                         log_fn(record)
@@ -535,8 +564,8 @@ class Trainer:
                   "source": source, "thresholds": observability.THRESHOLDS_TEXT,
                   "parameters": params,
                   "warning": observability.metric_scale_warning(params)}
-        _atomic_write(self.observability_path,
-                      json.dumps(observability.jsonable(report), indent=2))
+        atomic_write_text(self.observability_path,
+                          json.dumps(observability.jsonable(report), indent=2))
         return report
 
     def _distributed_train_data(self, start: int):
@@ -611,7 +640,7 @@ class Trainer:
         rec = {"step": step, **{k: v / n for k, v in sums.items()},
                **{n_: float(v) for n_, v in zip(INTRINSICS_NAMES, intr_sum / n)}}
         with open(self.val_path, "a") as f:
-            f.write(json.dumps(rec) + "\n")
+            append_jsonl(f, rec, self.val_path)
         if writer is not None:
             with writer.as_default(step=step):
                 for k, v in rec.items():
@@ -627,19 +656,16 @@ def load_trained_model(run_dir: str | os.PathLike, checkpoint: str | None = None
     predicted (fx, fy, x0, y0) at the working resolution.
     """
     from .model import build_model
-    run_dir = Path(run_dir)
-    cfg_path = run_dir / "config.yaml"
-    if not cfg_path.exists():
-        raise FileNotFoundError(f"{run_dir} is not a training run: {cfg_path} is missing")
-    cfg = Config.load(cfg_path)
+    run = RunDir(run_dir)
+    cfg = run.load_config()
     set_precision(cfg.train.precision)
     model = build_model(cfg.model, cfg.data.height, cfg.data.width, seed=cfg.train.seed)
     intrinsics_ema = tf.Variable(tf.zeros([4]), trainable=False, name="intrinsics_ema")
     ckpt = tf.train.Checkpoint(model=model, intrinsics_ema=intrinsics_ema)
-    path = checkpoint or tf.train.latest_checkpoint(str(run_dir / "checkpoints"))
-    if path is None:
-        raise FileNotFoundError(f"no checkpoint in {run_dir / 'checkpoints'}")
-    ckpt.restore(path).expect_partial()
+    if checkpoint is not None:
+        ckpt.restore(checkpoint).expect_partial()
+    elif restore_newest_good(ckpt, run.checkpoints, partial=True, report=_warn) is None:
+        raise FileNotFoundError(f"no checkpoint in {run.checkpoints}")
     return model, cfg, intrinsics_ema.numpy()
 
 
@@ -702,5 +728,5 @@ def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | 
             "intrinsics_gt_at_working_resolution": calibration.tolist(),
             "steps_per_epoch": int(math.ceil(len(train_set) / cfg.train.batch_size))}
     if trainer.role.is_chief:
-        _atomic_write(trainer.run_dir / "data_info.json", json.dumps(info, indent=2))
+        RunDir(trainer.run_dir).write_data_info(info)
     return trainer.fit(resume=resume, progress=progress, log_fn=log_fn)

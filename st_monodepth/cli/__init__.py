@@ -15,8 +15,10 @@ import os
 import sys
 from typing import Mapping
 
+from ..errors import STError
+
 # Errors a user can fix from the message alone (a bad path, config key or value).
-USER_ERRORS = (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, KeyError,
+USER_ERRORS = (STError, ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, KeyError,
                RuntimeError)
 
 

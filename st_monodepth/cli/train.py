@@ -40,11 +40,11 @@ FLAGS = {"arch": "model.arch", "seed": "train.seed", "checkpoint_every": "train.
 
 def main(argv=None):
     args = parse_args(argv)
-    from pathlib import Path
+    from st_monodepth.rundir import RunDir
     from st_monodepth.training import train_on_kitti_root
-    resolved = Path(args.out) / "config.yaml"
+    out = RunDir(args.out)
     # A resumed run continues with its own resolved config; new --set values still apply.
-    preset = resolved if args.resume and resolved.exists() else None
+    preset = out.config if args.resume and out.is_run() else None
     cfg = load_config(args, preset=preset, flags=FLAGS)
     result = train_on_kitti_root(cfg, args.data, args.split, args.out, val_split=args.val_split,
                                  resume=args.resume, epochs=args.epochs,

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from ..rundir import RunDir, read_jsonl
 from .data import Data, file_digest
 
 @dataclass
@@ -56,11 +57,9 @@ def code_version() -> str:
 
 def latest_checkpoint_step(run_dir: Path) -> int:
     """Step of the newest checkpoint in ``RUN/checkpoints`` (0 if none)."""
-    import tensorflow as tf
-    path = tf.train.latest_checkpoint(str(Path(run_dir) / "checkpoints"))
-    if path is None:
-        return 0
-    return int(path.rsplit("-", 1)[-1])
+    from ..checkpoints import checkpoint_prefixes
+    prefixes = checkpoint_prefixes(RunDir(run_dir).checkpoints)
+    return int(prefixes[-1].rsplit("-", 1)[-1]) if prefixes else 0
 
 
 def run_hash(cfg, data: Data, split: Path | None = None, extra: str = "") -> str:
@@ -89,7 +88,6 @@ def train_or_reuse(run_dir: str | os.PathLike, cfg, data_root, split, val_split=
     included); "same data" compares the data root, split file contents and ``fingerprint``
     recorded in ``RUN/experiment.json`` when the run was started here.
     """
-    from ..config import Config
     from ..training import train_on_kitti_root
     run_dir = Path(run_dir)
     for what, path in (("training split", split), ("validation split", val_split)):
@@ -102,8 +100,9 @@ def train_or_reuse(run_dir: str | os.PathLike, cfg, data_root, split, val_split=
              "fingerprint": fingerprint, "code_version": code_version()}
     resume = False
     note = ""
-    if (run_dir / "config.yaml").exists():
-        have = Config.load(run_dir / "config.yaml")
+    run = RunDir(run_dir)
+    if run.is_run():
+        have = run.load_config()
         if have.to_dict() != cfg.to_dict():
             diff = _config_diff(have.to_dict(), cfg.to_dict())
             raise FileExistsError(f"{run_dir} holds a run of another config ({diff}); "
@@ -128,8 +127,8 @@ def train_or_reuse(run_dir: str | os.PathLike, cfg, data_root, split, val_split=
         resume = step > 0
         if log and resume:
             log(f"resuming {run_dir} from step {step} of {cfg.train.steps}")
-    elif (run_dir / "checkpoints").exists() and latest_checkpoint_step(run_dir) > 0:
-        raise FileExistsError(f"{run_dir} has checkpoints but no config.yaml; remove it")
+    elif latest_checkpoint_step(run_dir) > 0:
+        raise FileExistsError(f"{run_dir} has checkpoints but no {run.config.name}; remove it")
     run_dir.mkdir(parents=True, exist_ok=True)
     if resume and (run_dir / _STAMP).exists():
         # Keep the record of the code that started the run; note the one that finishes it.
@@ -146,7 +145,7 @@ def train_or_reuse(run_dir: str | os.PathLike, cfg, data_root, split, val_split=
                                 "rerun to resume")
     if result.stopped != "completed":
         raise RuntimeError(f"training of {run_dir} stopped: {result.stopped}")
-    return TrainedRun(run_dir, Config.load(run_dir / "config.yaml"), result.step, reused=False,
+    return TrainedRun(run_dir, run.load_config(), result.step, reused=False,
                       resumed=resume, seconds=result.seconds)
 
 
@@ -165,8 +164,7 @@ def train_and_export(folder: Path, cfg, dataset_root: Path):
 def training_seconds(run_dir: Path) -> float:
     """The training loop's own clock at its last logged step (a reused run reports the time
     it took when it ran)."""
-    from ..training import read_jsonl
-    return read_jsonl(Path(run_dir) / "metrics.jsonl")[-1]["time_s"]
+    return read_jsonl(RunDir(run_dir).metrics)[-1]["time_s"]
 
 
 def _config_diff(a: dict, b: dict) -> str:
@@ -181,14 +179,12 @@ def _config_diff(a: dict, b: dict) -> str:
 
 def existing_run(path: Path) -> TrainedRun:
     """A user-given ``--run``: must have a config and a checkpoint."""
-    from ..config import Config
-    path = Path(path)
-    if not (path / "config.yaml").exists():
-        raise FileNotFoundError(f"--run {path} is not a training run (no config.yaml)")
-    step = latest_checkpoint_step(path)
+    run = RunDir(path)
+    cfg = run.load_config()
+    step = latest_checkpoint_step(run.path)
     if step == 0:
         raise FileNotFoundError(f"--run {path} has no checkpoint")
-    return TrainedRun(path, Config.load(path / "config.yaml"), step, reused=True)
+    return TrainedRun(run.path, cfg, step, reused=True)
 
 
 def main_run(args, cfg, data: Data, tag: str = "combined",
