@@ -258,7 +258,7 @@ def test_train_on_kitti_root_sets_the_steps_from_epochs_in_a_copy(synthetic_root
         def fit(self, **kwargs):
             return seen["cfg"].train.steps
 
-    monkeypatch.setattr(training, "Trainer", RecordingTrainer)
+    monkeypatch.setattr(training.runs, "Trainer", RecordingTrainer)
     cfg = tiny_config("train.steps=7")
     before = cfg.to_dict()
     split = synthetic_root / "splits" / "train_files.txt"
