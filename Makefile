@@ -23,13 +23,14 @@ $(STAMP): setup.cfg pyproject.toml
 
 install: $(STAMP)
 
-## The test command (CI runs exactly this): everything but the tests marked slow, about
-## 18 minutes on a 2-core machine with the install. The slow ones (end-to-end learning and
-## bench checks, another ~8 minutes) would take CI close to its 30-minute limit.
+## The test command (CI runs exactly this): everything but the tests marked slow, 7.5 minutes
+## on a quiet 2-core machine plus 1.3 for the install. The slow ones (end-to-end learning,
+## the bench at toy sizes, two real worker processes, the reliability suite's quick form)
+## run in test-all.
 test: $(STAMP)
 	$(PY) -m pytest -q -m "not slow" $(PYTEST_ARGS)
 
-## Every test, the slow end-to-end checks included (~26 minutes here on a fresh clone).
+## Every test, the slow end-to-end checks included.
 test-all: $(STAMP)
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
