@@ -56,3 +56,14 @@ def _text_lines(path: Path) -> list[str]:
         return path.read_text(encoding="utf-8").splitlines()
     except UnicodeDecodeError as e:
         raise KittiFormatError(f"{path}: not a text file (byte {e.start} is not UTF-8)") from None
+
+
+def _record_lines(path: Path, what: str) -> list[str]:
+    """The lines of a one-record-a-line file (``what``: "pose file", ...) without trailing
+    blank lines; a missing file is a :class:`KittiFileNotFoundError` naming it."""
+    if not path.is_file():
+        raise KittiFileNotFoundError(f"{what} {path} does not exist")
+    lines = _text_lines(path)
+    while lines and not lines[-1].strip():
+        lines.pop()
+    return lines

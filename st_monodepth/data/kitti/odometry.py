@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from .calibration import _numeric, read_calib_file
-from .errors import KittiFileNotFoundError, KittiFormatError, _text_lines
+from .errors import KittiFileNotFoundError, KittiFormatError, _record_lines
 from .files import IMAGE_EXTS, read_image
 
 
@@ -15,11 +15,7 @@ def read_poses(path: str | os.PathLike) -> np.ndarray:
     """KITTI pose file (12 numbers a line: the top 3x4 of a camera-to-world matrix) as
     ``float64 [N, 4, 4]``; translations in metres."""
     path = Path(path)
-    if not path.is_file():
-        raise KittiFileNotFoundError(f"pose file {path} does not exist")
-    lines = _text_lines(path)
-    while lines and not lines[-1].strip():
-        lines.pop()
+    lines = _record_lines(path, "pose file")
     poses = np.tile(np.eye(4), (len(lines), 1, 1))
     for i, line in enumerate(lines):
         try:

@@ -5,7 +5,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import KittiFileNotFoundError, SplitFormatError, _text_lines
+from .errors import SplitFormatError, _record_lines
 
 
 @dataclass(frozen=True, order=True)
@@ -34,11 +34,7 @@ class SplitEntry:
 def read_split(path: str | os.PathLike) -> list[SplitEntry]:
     """Read a split list; blank lines are allowed only at the end of the file."""
     path = Path(path)
-    if not path.is_file():
-        raise KittiFileNotFoundError(f"split file {path} does not exist")
-    lines = _text_lines(path)
-    while lines and not lines[-1].strip():
-        lines.pop()
+    lines = _record_lines(path, "split file")
     if not lines:
         raise SplitFormatError(path, 1, "split file is empty")
     entries = []

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import KittiFileNotFoundError, KittiFormatError, _text_lines
+from .errors import KittiFormatError, _record_lines
 
 
 def read_timestamps(path: str | os.PathLike) -> np.ndarray:
@@ -19,11 +19,7 @@ def read_timestamps(path: str | os.PathLike) -> np.ndarray:
     microseconds; float64 keeps ~0.2 us at today's epoch values.
     """
     path = Path(path)
-    if not path.is_file():
-        raise KittiFileNotFoundError(f"timestamp file {path} does not exist")
-    lines = _text_lines(path)
-    while lines and not lines[-1].strip():
-        lines.pop()
+    lines = _record_lines(path, "timestamp file")
     out = np.empty(len(lines), dtype=np.float64)
     for i, line in enumerate(lines):
         s = line.strip()
