@@ -77,7 +77,8 @@ def _arm(phase: str, nth: int, delay_s: float, events: Path) -> None:
                 f.flush()
                 os.kill(os.getpid(), signal.SIGKILL)
             rundir.append_jsonl(f, record, path)
-        training.append_jsonl = append
+        # Patched where the trainer looks it up (its module imported the function by name).
+        training.trainer.append_jsonl = append
     elif phase == "export":
         original_export = export.export_saved_model
 
