@@ -42,6 +42,9 @@ train:
   lr_start_steps: {intrinsics: 600}
   lr_multipliers: {intrinsics: 30.0}
   group_beta_1: {intrinsics: 0.99}
+  # XLA: 0.305 s a step against 0.36 without, measured in one run on a 2-core AMD EPYC
+  # (AVX2); compiling the step costs ~28 s once.
+  jit_compile: true
   log_every: 25
   val_every: 250
   checkpoint_every: 500

@@ -33,9 +33,9 @@ from .args import SCALES
 def default_synthetic(scale: str = "cpu"):
     """The synthetic dataset an experiment at ``scale`` runs on when no KITTI is given.
 
-    cpu: 8 drives x 150 frames at 512x128 (2 test drives with simulated Velodyne scans, which
-    are also the odometry sequences; 1 validation drive; 5 training drives) - about a minute
-    to render on two cores. paper: 24 drives x 200 frames at 832x256 (KITTI's aspect ratio;
+    cpu: 10 drives x 150 frames at 512x128 (4 test drives with simulated Velodyne scans, which
+    are also the 4 odometry sequences of Table II, as KITTI's 00/04/05/07; 1 validation drive;
+    5 training drives) - about a minute to render on two cores. paper: 24 drives x 200 frames at 832x256 (KITTI's aspect ratio;
     4 test drives = 800 test images, about the Eigen test set's 697; 18 training drives, so
     the intrinsics study can give each of its 10 models its own drive).
     Velodyne scans are written for the test drives only (a 100 deg HDL-64E scan is ~0.5 MB a
@@ -45,7 +45,7 @@ def default_synthetic(scale: str = "cpu"):
     from st_monodepth.data.synthetic import SyntheticConfig
     workers = max(1, min(2, os.cpu_count() or 1))
     if scale == "cpu":
-        return SyntheticConfig(drives=8, frames=150, height=128, width=512, test_drives=2,
+        return SyntheticConfig(drives=10, frames=150, height=128, width=512, test_drives=4,
                                val_drives=1, velodyne="test", seed=0, workers=workers)
     if scale == "paper":
         return SyntheticConfig(drives=24, frames=200, height=256, width=832, test_drives=4,

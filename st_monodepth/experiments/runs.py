@@ -62,9 +62,20 @@ def latest_checkpoint_step(run_dir: Path) -> int:
     return int(prefixes[-1].rsplit("-", 1)[-1]) if prefixes else 0
 
 
+def config_identity(cfg) -> dict:
+    """The config fields that differ from the dataclass defaults, by section.
+
+    What a run hash covers: a field added later with a default that keeps the old behaviour
+    leaves the hash of every earlier run unchanged (so those runs are still found)."""
+    from ..config import Config
+    have, default = cfg.to_dict(), Config().to_dict()
+    return {sec: {k: v for k, v in vals.items() if default.get(sec, {}).get(k, object()) != v}
+            for sec, vals in have.items()}
+
+
 def run_hash(cfg, data: Data, split: Path | None = None, extra: str = "") -> str:
     """Short hash of everything that determines a run: config, data, split."""
-    blob = json.dumps({"config": cfg.to_dict(), "data": data.fingerprint,
+    blob = json.dumps({"config": config_identity(cfg), "data": data.fingerprint,
                        "split": file_digest(split) if split else "", "extra": extra},
                       sort_keys=True)
     return hashlib.sha1(blob.encode()).hexdigest()[:10]
