@@ -139,15 +139,18 @@ def main(argv=None):
     per_run, learned = [], []
     gt = None
     runs = []
+    progress = C.RunProgress(len(drives))
     for i, drive in enumerate(drives):
         frames = (list(range(int(data.meta["config"]["frames"]))) if data.kind == "synthetic"
                   else _frames_of(data.raw_root, date, drive))
         split = write_drive_split(split_dir / f"{drive}.txt", date, drive, frames)
         cfg = copy.deepcopy(base_cfg)
         cfg.train.seed = base_cfg.train.seed + i
+        progress.start(f"{drive}, seed {cfg.train.seed}, {cfg.train.steps} steps")
         run = C.train_or_reuse(C.run_dir_for(args, data, cfg, f"intrinsics-{drive}", split),
                                cfg, data.raw_root, split, None, data.fingerprint,
                                progress=not args.no_progress)
+        progress.done(run)
         runs.append(run)
         predictor, meta = load_predictor(run=run.run_dir)
         entries = kitti.read_split(split)
@@ -210,7 +213,7 @@ def main(argv=None):
         seq_rows.append({**r, "init": init,
                          "learned": ", ".join(f"{r[nm]:.1f}" for nm in INTRINSICS_NAMES)})
 
-    report = C.Report("Table III - learned camera intrinsics")
+    report = C.Report("Table III - learned camera intrinsics", runs=len(runs))
     report.protocol = [
         f"data: {data.description()}",
         f"sequences: {len(drives)} drives of {date} sharing one calibration: "
@@ -259,7 +262,8 @@ def main(argv=None):
                 "Pixels at the training resolution.", label="tab:intrinsics")
     tex_path = C.write_text(results / "table3.tex", tex)
     json_path = C.write_json(results / "table3.json", {
-        "protocol": report.protocol, "aggregate": agg, "runs": per_run,
+        "protocol": report.protocol, "provenance": report.provenance(), "aggregate": agg,
+        "runs": per_run,
         "published": P.TABLE3, "published_resolution": P.TABLE3_RESOLUTION})
     C.finish(report, results, "table3", [csv_path, tex_path, json_path])
     return 0

@@ -17,8 +17,9 @@ epoch includes tracing and is reported separately, and the median is over the la
 (an epoch during which a run was resumed is left out). Reused runs keep the timing measured
 when they were trained.
 
-Writes ``results/loss_curves.png`` (mean ± one std per epoch), ``results/loss_curves.md``,
-``.csv`` (per epoch and variant) and ``.json``.
+Writes ``results/loss_curves.png`` (mean ± one std per epoch, against the epoch and against
+the wall clock), ``results/loss_curves.md`` (with seconds per step and a verdict on the
+paper's "faster training" claim), ``.csv`` (per epoch and variant) and ``.json``.
 """
 from __future__ import annotations
 
@@ -54,11 +55,11 @@ def epoch_stats(records: list[dict], steps_per_epoch: int) -> dict:
     recs = sorted((r for r in records if "loss" in r and not r.get("skipped_nonfinite")),
                   key=lambda r: r["step"])
     if not recs:
-        return {"loss": [], "seconds": []}
+        return {"loss": [], "seconds": [], "end_s": []}
     last = recs[-1]["step"]
     n_epochs = last // steps_per_epoch
     by_step = {r["step"]: r for r in recs}
-    losses, seconds = [], []
+    losses, seconds, ends = [], [], []
     prev_t = 0.0
     for e in range(1, n_epochs + 1):
         lo, hi = (e - 1) * steps_per_epoch, e * steps_per_epoch
@@ -73,7 +74,8 @@ def epoch_stats(records: list[dict], steps_per_epoch: int) -> dict:
         else:
             seconds.append(None)
         prev_t = end["time_s"] if end is not None else float("nan")
-    return {"loss": losses, "seconds": seconds}
+        ends.append(float(prev_t))
+    return {"loss": losses, "seconds": seconds, "end_s": ends}
 
 
 def first_crossing(mean_sep: list[float], mean_comb: list[float]) -> int | None:
@@ -98,24 +100,64 @@ def analytic_params(preset: str, arch: str) -> int:
 
 
 def plot(path: Path, curves: dict, runs: int, label: str) -> Path:
+    """Mean ± 1 std training loss per epoch against the epoch (steps) and against the
+    wall clock at the epoch's end (mean over runs), side by side."""
     import numpy as np
     plt = C.setup_matplotlib()
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
+    fig, axes = plt.subplots(1, 2, figsize=(10.5, 4.2), dpi=110, sharey=True)
     colours = {"separate": "tab:blue", "combined": "tab:orange"}
     for arch in ARCHS:
         mean, std = np.asarray(curves[arch]["mean"]), np.asarray(curves[arch]["std"])
-        x = np.arange(1, len(mean) + 1)
-        ax.plot(x, mean, "-o" if len(x) < 15 else "-", ms=3, color=colours[arch],
-                label=f"{arch.capitalize()} (n={runs})")
-        ax.fill_between(x, mean - std, mean + std, color=colours[arch], alpha=0.25, lw=0)
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("mean training loss")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_title(f"Training loss, mean ± 1 std over {runs} runs\n{label}", fontsize=9)
+        for ax, x in ((axes[0], np.arange(1, len(mean) + 1)),
+                      (axes[1], np.asarray(curves[arch]["end_s_mean"]) / 60.0)):
+            ax.plot(x, mean, "-o" if len(x) < 15 else "-", ms=3, color=colours[arch],
+                    label=f"{arch.capitalize()} (n={runs})")
+            ax.fill_between(x, mean - std, mean + std, color=colours[arch], alpha=0.25, lw=0)
+    axes[0].set_xlabel("epoch")
+    axes[1].set_xlabel("wall time at the end of the epoch (min, mean over runs)")
+    axes[0].set_ylabel("mean training loss")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend()
     if len(curves["combined"]["mean"]) < 15:
-        ax.set_xticks(range(1, len(curves["combined"]["mean"]) + 1))
+        axes[0].set_xticks(range(1, len(curves["combined"]["mean"]) + 1))
+    fig.suptitle(f"Training loss, mean ± 1 std over {runs} runs\n{label}", fontsize=9)
     return C.save_figure(fig, path)
+
+
+def motion_inputs(cfg) -> dict[str, str]:
+    """What each variant's FC groups read (the one difference beside the encoder sharing)."""
+    from st_monodepth.model import motion_feature_width
+    out = {}
+    for arch in ARCHS:
+        c = copy.deepcopy(cfg.model)
+        c.arch = arch
+        width = motion_feature_width(c, cfg.data.height, cfg.data.width)
+        out[arch] = (f"{width} features: the depth encoder's bottleneck codes of t and t', "
+                     f"{c.motion_features}" if arch == "combined" else
+                     f"{width} features: the pose CNN ({len(c.pose_cnn_widths)} stride-2 convs "
+                     "on the channel-stacked pair), globally averaged")
+    return out
+
+
+def training_speed_verdict(timing: dict, curves: dict) -> str:
+    """Does the combined network train faster here? Per step and at equal wall time."""
+    import numpy as np
+    c, s = timing["combined"]["step_s"], timing["separate"]["step_s"]
+    if c is None or s is None:
+        return "not enough timed epochs to compare the speed per step"
+    per_step = (f"a combined step took {c:.3f} s and a separate one {s:.3f} s "
+                f"({s / c:.2f}x)")
+    # Loss at the wall time when the slower variant finished its last shown epoch.
+    t_end = min(curves[a]["end_s_mean"][-1] for a in ARCHS)
+    at = {a: float(np.interp(t_end, curves[a]["end_s_mean"], curves[a]["mean"])) for a in ARCHS}
+    lower = min(at, key=at.get)
+    faster = "holds" if c < s and lower == "combined" else \
+        "holds only per step" if c < s else \
+        "holds only in loss per unit of time" if lower == "combined" else "does not hold"
+    return (f"The paper's claim that the combined network trains faster {faster} here: "
+            f"{per_step}; at {t_end / 60:.1f} min of training the mean loss was "
+            f"{at['combined']:.4f} (combined) vs {at['separate']:.4f} (separate).")
 
 
 def main(argv=None):
@@ -152,17 +194,20 @@ def main(argv=None):
 
     trained: dict[str, list] = {a: [] for a in ARCHS}
     stats: dict[str, list] = {a: [] for a in ARCHS}
+    progress = C.RunProgress(runs * len(ARCHS))
     for r in range(runs):
         for arch in ARCHS:
             cfg = copy.deepcopy(base)
             cfg.model.arch = arch
             cfg.train.seed = base.train.seed + r
+            progress.start(f"{arch}, seed {cfg.train.seed}, {cfg.train.steps} steps")
             run = C.train_or_reuse(C.run_dir_for(args, data, cfg, f"loss-{arch}",
                                                  data.train_split), cfg, data.raw_root,
                                    data.train_split, None, data.fingerprint,
                                    progress=not args.no_progress)
             folder = RunDir(run.run_dir)
             spe = int(folder.read_data_info()["steps_per_epoch"])
+            progress.done(run)
             trained[arch].append(run)
             stats[arch].append(epoch_stats(read_jsonl(folder.metrics), spe))
 
@@ -171,13 +216,17 @@ def main(argv=None):
     for arch in ARCHS:
         losses = np.array([s["loss"][:n_ep] for s in stats[arch]], dtype=float)
         ddof = 1 if runs > 1 else 0
+        ends = np.array([s["end_s"][:n_ep] for s in stats[arch]], dtype=float)
         curves[arch] = {"mean": losses.mean(axis=0).tolist(),
                         "std": losses.std(axis=0, ddof=ddof).tolist(),
-                        "per_run": losses.tolist()}
+                        "per_run": losses.tolist(),
+                        "end_s_mean": np.nanmean(ends, axis=0).tolist()}
         first = [s["seconds"][0] for s in stats[arch] if s["seconds"] and s["seconds"][0]]
         later = [t for s in stats[arch] for t in s["seconds"][1:n_ep] if t is not None]
+        median_epoch = float(np.median(later)) if later else None
         timing[arch] = {"first_epoch_s": float(np.median(first)) if first else None,
-                        "median_epoch_s": float(np.median(later)) if later else None,
+                        "median_epoch_s": median_epoch,
+                        "step_s": median_epoch / steps_per_epoch if later else None,
                         "n_epochs_timed": len(later)}
         model, _, _ = load_trained_model(trained[arch][0].run_dir)
         params[arch] = count_parameters(model)["total"]
@@ -199,14 +248,14 @@ def main(argv=None):
         rt_rows.append({"arch": arch, "params": f"{params[arch]:,}",
                         "params_paper_preset": f"{params[f'{arch}_paper_preset']:,}",
                         "published": f"~{pub:g} M", "first_epoch_s": t["first_epoch_s"],
-                        "median_epoch_s": t["median_epoch_s"],
+                        "median_epoch_s": t["median_epoch_s"], "step_s": t["step_s"],
                         "steps_per_epoch": steps_per_epoch})
     rt_cols = ["arch", "params", "params_paper_preset", "published", "first_epoch_s",
-               "median_epoch_s", "steps_per_epoch"]
+               "median_epoch_s", "step_s", "steps_per_epoch"]
     rt_headers = ["Variant", "trainable params (this config)",
                   "trainable params (paper preset)", "published (paper)",
                   "s/epoch, epoch 1 (with tracing)", "s/epoch, median of later epochs",
-                  "steps/epoch"]
+                  "s/step (same)", "steps/epoch"]
     show = list(range(1, n_ep + 1))
     if n_ep > 20:
         show = sorted({1, 2, 3, 5, n_ep} | set(range(10, n_ep + 1, 10)))
@@ -219,7 +268,9 @@ def main(argv=None):
                           < curves["separate"]["mean"][e - 1] else "separate")}
                for e in show]
 
-    report = C.Report("Fig. 6 and run-time - separate vs combined network")
+    verdict = training_speed_verdict(timing, curves)
+    inputs = motion_inputs(base)
+    report = C.Report("Fig. 6 and run-time - separate vs combined network", runs=2 * runs)
     report.protocol = [
         f"measured: {label}",
         f"data: {data.description()}; {n_train} training samples, {steps_per_epoch} steps "
@@ -228,7 +279,12 @@ def main(argv=None):
         f"{C.describe_config(base)} (arch set per variant); every step logged, no validation",
         f"{runs} run(s) per variant, train.seed {base.train.seed}..{base.train.seed + runs - 1}, "
         f"{base.train.steps} steps each ({epochs:g} epochs; {n_ep} complete epochs shown); "
-        "runs interleaved separate/combined",
+        "runs interleaved separate/combined in this one invocation, so both variants' seconds "
+        "per step are measured on the same machine at the same time",
+        "what differs between the variants, and nothing else: the pose/intrinsics encoder "
+        "(combined: the depth encoder itself, run on t and t'; separate: its own pose CNN) "
+        f"and hence what the FC groups read (combined: {inputs['combined']}; separate: "
+        f"{inputs['separate']}); the FC groups, depth network, loss and recipe are the same",
         *(f"run: {r.describe()}" for a in ARCHS for r in trained[a]),
         "loss = the total training loss of eq. 3 (photometric stereo + temporal + "
         "left-right + smoothness) per step, averaged per epoch; mean ± std over runs "
@@ -244,7 +300,8 @@ def main(argv=None):
                  f"the mean curves do not cross within {n_ep} epochs")
     c0, s0 = curves["combined"]["mean"][0], curves["separate"]["mean"][0]
     report.add("Parameters and time per epoch", evaluation.format_markdown_table(
-        rt_rows, rt_cols, {"first_epoch_s": ".1f", "median_epoch_s": ".1f"}, rt_headers)
+        rt_rows, rt_cols, {"first_epoch_s": ".1f", "median_epoch_s": ".1f", "step_s": ".3f"},
+        rt_headers)
         + f"\nParameter savings of combined vs separate, (separate - combined) / separate: "
           f"{savings:.1f} % (this config), {savings_paper:.1f} % (paper preset; negative = "
           f"combined is larger); published: ~{P.RUNTIME['savings_percent']:g} % "
@@ -258,7 +315,7 @@ def main(argv=None):
                  f"({c0:.4f} vs {s0:.4f}); {cross_txt}. Published: combined starts lower, "
                  f"the curves cross at roughly {P.RUNTIME['curves_cross_epoch']} epochs "
                  f"(over {P.RUNTIME['epochs']} epochs, {P.RUNTIME['runs']} runs).\n"
-                 f"\nFigure: {png}\n")
+                 f"\n{verdict}\n\nFigure: {png}\n")
 
     csv_rows = []
     for arch in ARCHS:
@@ -276,6 +333,7 @@ def main(argv=None):
         "protocol": report.protocol, "curves": curves, "timing": timing, "params": params,
         "savings_percent": savings, "savings_percent_paper_preset": savings_paper,
         "crossing_epoch": cross, "steps_per_epoch": steps_per_epoch,
+        "verdict": verdict, "motion_inputs": inputs, "provenance": report.provenance(),
         "runs": {a: [str(r.run_dir) for r in trained[a]] for a in ARCHS},
         "published": P.RUNTIME})
     C.finish(report, results, "loss_curves", [csv_path, json_path, png])

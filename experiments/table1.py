@@ -1,12 +1,14 @@
 #!/usr/bin/env python3
-"""Table I (depth): train or reuse the combined model, evaluate it on the test split, and
-print it next to the paper's published KITTI rows.
+"""Table I (depth): train or reuse the combined model and the separate baseline (the same
+config but for ``model.arch``), evaluate both on the test split, and print them next to the
+paper's published KITTI rows.
 
     python experiments/table1.py [--scale cpu|paper] [--steps N] [--set section.key=value]
         [--kitti-raw DIR [--splits-dir DIR | --train-split F --test-split F]]
         [--run RUN] [--post-process] [--max-test-images N]
 
-Measured rows (labelled with the data and training they come from):
+Measured rows (labelled with the data and training they come from), for each of the two
+models (``--run RUN`` evaluates that one run instead, under its own arch):
 
 * the model, metric depth (no median scaling), as the paper evaluates it;
 * the same predictions median-scaled per image (labelled: not a metric result);
@@ -70,6 +72,10 @@ def measured_row(method, result, label, type_="ST", ac="N", comb="Y", intr="Y") 
             "n_images": result.get("n_images")}
 
 
+ARCH_NAMES = {"combined": "Ours (this implementation)",
+              "separate": "Ours, separate pose CNN (this implementation)"}
+
+
 def main(argv=None):
     args = parse_args(argv)
     quiet_tensorflow()
@@ -77,60 +83,71 @@ def main(argv=None):
     data = C.resolve_data(args, need_raw=args.run is None)
     if data.test_split is None:
         raise ValueError("no test split (pass --test-split)")
-    run = C.main_run(args, cfg, data)
+    runs = C.model_runs(args, cfg, data)
 
     from st_monodepth.evaluation import protocols
     from st_monodepth.data import kitti
     from st_monodepth.export import load_predictor
 
-    predictor, meta = load_predictor(run=run.run_dir)
     test_entries = kitti.read_split(data.test_split)[: args.max_test_images]
-    print(f"evaluating {len(test_entries)} test images ...", file=sys.stderr)
-    metric = protocols.evaluate_depth(predictor, meta, data.raw_root, test_entries,
-                                      keep_predictions=True)
-    preds, gts = metric.pop("_predictions"), metric.pop("_gts")
-    median = protocols.score_depth(gts, preds, median_scaling=True)
-    pp = None
-    if args.post_process:
-        pp = protocols.evaluate_depth(predictor, meta, data.raw_root, test_entries,
-                                      post_process=True)
+    evaluated = {}
+    for arch, run in runs.items():
+        predictor, meta = load_predictor(run=run.run_dir)
+        print(f"evaluating the {arch} model on {len(test_entries)} test images ...",
+              file=sys.stderr)
+        metric = protocols.evaluate_depth(predictor, meta, data.raw_root, test_entries,
+                                          keep_predictions=True)
+        preds, gts = metric.pop("_predictions"), metric.pop("_gts")
+        median = protocols.score_depth(gts, preds, median_scaling=True)
+        pp = (protocols.evaluate_depth(predictor, meta, data.raw_root, test_entries,
+                                       post_process=True) if args.post_process else None)
+        evaluated[arch] = {"run": run, "meta": meta, "metric": metric, "median": median,
+                           "post_processed": pp}
     tsm = None
     if data.train_split is not None:
         tsm = C.train_mean_row(data.synthetic_root or data.raw_root,
                                kitti.read_split(data.train_split), test_entries,
                                args.max_train_mean_images)
 
-    label = C.training_label(data, args.scale, run)
-    comb = "Y" if run.cfg.model.arch == "combined" else "N"
     ours = []
     if tsm is not None:
         ours.append(measured_row("Train Set Mean (this implementation)", tsm,
                                  f"this implementation, {data.short}", "D", "-", "-", "-"))
-    ours.append(measured_row("Ours (this implementation)", metric, label, comb=comb))
-    if pp is not None:
-        ours.append(measured_row("Ours (this implementation), flip post-processed", pp, label,
-                                 ac="Y", comb=comb))
-    ours.append(measured_row("Ours (this implementation), median-scaled - NOT metric",
-                             median, label, comb=comb))
+    for arch, e in evaluated.items():
+        label = C.training_label(data, args.scale, e["run"])
+        comb = "Y" if arch == "combined" else "N"
+        name = ARCH_NAMES[arch]
+        ours.append(measured_row(name, e["metric"], label, comb=comb))
+        if e["post_processed"] is not None:
+            ours.append(measured_row(f"{name}, flip post-processed", e["post_processed"],
+                                     label, ac="Y", comb=comb))
+    for arch, e in evaluated.items():
+        ours.append(measured_row(f"{ARCH_NAMES[arch]}, median-scaled - NOT metric",
+                                 e["median"], C.training_label(data, args.scale, e["run"]),
+                                 comb="Y" if arch == "combined" else "N"))
     published = published_rows()
 
     from st_monodepth import evaluation
-    report = C.Report("Table I - monocular depth")
+    report = C.Report("Table I - monocular depth", runs=len(evaluated))
+    first = next(iter(evaluated.values()))
     report.protocol = [
         f"data: {data.description()}",
-        f"scale: {args.scale} (preset experiments/configs/{args.scale}.yaml); model: "
-        f"{C.describe_config(run.cfg)}",
-        f"run: {run.describe()}",
-        f"metric depth uses the learned focal length fx={meta['intrinsics_train'][0]:.2f} px "
-        f"(at {meta['train_width']}x{meta['train_height']}) and the known baseline "
-        f"{meta['baseline_m']:.4f} m",
-        f"evaluation ({metric['n_images']} test images): {metric['protocol']}",
-        "median-scaled row: the same predictions, each multiplied by median(GT)/median(pred) "
-        f"(scale ratio median {median['scale_ratio_median']:.3f}, std/median "
-        f"{median['scale_ratio_std']:.3f}); not a metric result",
+        f"scale: {args.scale} (preset experiments/configs/{args.scale}.yaml); models: "
+        + "; ".join(C.describe_config(e["run"].cfg) for e in evaluated.values())
+        + " (identical but for model.arch)",
+        *[f"run ({arch}): {e['run'].describe()}" for arch, e in evaluated.items()],
+        *[f"metric depth ({arch}) uses its learned focal length "
+          f"fx={e['meta']['intrinsics_train'][0]:.2f} px (at {e['meta']['train_width']}x"
+          f"{e['meta']['train_height']}) and the known baseline {e['meta']['baseline_m']:.4f} m"
+          for arch, e in evaluated.items()],
+        f"evaluation ({first['metric']['n_images']} test images): {first['metric']['protocol']}",
+        "median-scaled rows: the same predictions, each multiplied by median(GT)/median(pred) "
+        "(scale ratio median / std-over-median: " + "; ".join(
+            f"{arch} {e['median']['scale_ratio_median']:.3f} / {e['median']['scale_ratio_std']:.3f}"
+            for arch, e in evaluated.items()) + "); not a metric result",
     ]
-    if pp is not None:
-        report.protocol.append("post-processed row: monodepth's flip post-processing of the "
+    if args.post_process:
+        report.protocol.append("post-processed rows: monodepth's flip post-processing of the "
                                "disparity (an additional component, hence A.C. = Y)")
     if tsm is not None:
         report.protocol.append(f"Train Set Mean (ours): {tsm['gt_source']}; predicts "
@@ -153,9 +170,12 @@ def main(argv=None):
         label="tab:depth")
     tex_path = C.write_text(results / "table1.tex", tex)
     json_path = C.write_json(results / "table1.json", {
-        "protocol": report.protocol, "run": str(run.run_dir), "steps": run.steps,
-        "data": data.description(), "metric": metric, "median_scaled": median,
-        "post_processed": pp, "train_set_mean": tsm, "rows": rows})
+        "protocol": report.protocol, "provenance": report.provenance(),
+        "data": data.description(), "train_set_mean": tsm, "rows": rows,
+        "models": {arch: {"run": str(e["run"].run_dir), "steps": e["run"].steps,
+                          "metric": e["metric"], "median_scaled": e["median"],
+                          "post_processed": e["post_processed"]}
+                   for arch, e in evaluated.items()}})
     C.finish(report, results, "table1", [csv_path, tex_path, json_path])
     return 0
 

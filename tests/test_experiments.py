@@ -39,7 +39,9 @@ TINY_SET = ["data.height=32", "data.width=128", "model.num_blocks=4",
             "train.checkpoint_every=0",
             # No preprocessed-image cache: the cpu preset's relative data/cache would be
             # written into the working directory.
-            "data.cache="]
+            "data.cache=",
+            # XLA compiling (the cpu preset's) costs more than it saves at this size.
+            "train.jit_compile=false"]
 TINY_ARGS = [a for s in TINY_SET for a in ("--set", s)]
 
 
@@ -142,9 +144,13 @@ def script_args(tiny_data, workspace, *extra, steps=4):
 
 def test_default_synthetic_configs():
     cpu, paper = C.default_synthetic("cpu"), C.default_synthetic("paper")
-    assert (cpu.drives, cpu.frames, cpu.width, cpu.height, cpu.velodyne) == (8, 150, 512, 128, "test")
-    n_train = paper.drives - paper.test_drives - paper.val_drives
-    assert n_train >= C.SCALE_DEFAULTS["paper"]["intrinsics_runs"]
+    assert (cpu.drives, cpu.frames, cpu.width, cpu.height, cpu.velodyne) == (10, 150, 512, 128, "test")
+    # Table II's four odometry sequences, as KITTI's 00/04/05/07, at both scales; the
+    # intrinsics study gives each of its runs its own training drive.
+    for syn, scale in ((cpu, "cpu"), (paper, "paper")):
+        assert syn.test_drives == 4
+        n_train = syn.drives - syn.test_drives - syn.val_drives
+        assert n_train >= C.SCALE_DEFAULTS[scale]["intrinsics_runs"]
     assert paper.height >= 256
     with pytest.raises(ValueError):
         C.default_synthetic("huge")
@@ -245,17 +251,24 @@ def test_table1_smoke(tiny_data, workspace, capsys):
     for needle in ("Ours (Chen et al. 2021)", "0.141", "1.227", "Train Set Mean", "0.361",
                    "Guizilini et al.", "published, KITTI Eigen split", label,
                    "median-scaled - NOT metric", "flip post-processed",
-                   "Train Set Mean (this implementation)", "dense synthetic GT"):
+                   "Train Set Mean (this implementation)", "dense synthetic GT",
+                   "Ours, separate pose CNN (this implementation)", "run (separate)",
+                   "Commit ", "training runs: 2"):
         assert needle in md, needle
     rows = _csv(res / "table1.csv")
     published = [r for r in rows if r["source"] == P.TABLE1_SOURCE]
     measured = [r for r in rows if r["source"].startswith("this implementation")]
-    assert len(published) == 16 and len(measured) == 4
+    # Train Set Mean, then metric, post-processed and median-scaled rows of both models.
+    assert len(published) == 16 and len(measured) == 7
     ours = next(r for r in measured if r["method"] == "Ours (this implementation)")
     assert 0 <= float(ours["abs_rel"]) < 100 and int(ours["n_images"]) == 10
+    sep = next(r for r in measured if r["method"].startswith("Ours, separate"))
+    assert sep["comb"] == "N" and ours["comb"] == "Y" and sep["abs_rel"] != ours["abs_rel"]
     tex = (res / "table1.tex").read_text()
     assert r"\begin{tabular}" in tex and r"$\delta<1.25$" in tex and "0.141" in tex
-    assert json.loads((res / "table1.json").read_text())["steps"] == 4
+    info = json.loads((res / "table1.json").read_text())
+    assert {a: m["steps"] for a, m in info["models"].items()} == {"combined": 4, "separate": 4}
+    assert info["provenance"]["runs"] == 2 and info["provenance"]["machine"]
 
 
 def test_table2_smoke_reuses_the_table1_run(tiny_data, workspace, capsys):
@@ -270,12 +283,14 @@ def test_table2_smoke_reuses_the_table1_run(tiny_data, workspace, capsys):
                    "published, KITTI odometry", "this implementation, synthetic"):
         assert needle in md, needle
     rows = _csv(res / "table2.csv")
-    ours = [r for r in rows if r["method"] == "Ours (this implementation)"]
-    assert [r["sequence"] for r in ours] == ["00"] and float(ours[0]["t_ate"]) >= 0
-    assert float(ours[0]["ate5_std"]) >= 0
+    for method in ("Ours (this implementation)", "Ours, separate pose CNN (this implementation)"):
+        ours = [r for r in rows if r["method"] == method]
+        assert [r["sequence"] for r in ours] == ["00"] and float(ours[0]["t_ate"]) >= 0
+        assert float(ours[0]["ate5_std"]) >= 0
     assert len([r for r in rows if r["source"] == P.TABLE2_SOURCE]) == 16
     assert (res / "table2_trajectory_00.png").stat().st_size > 1000
-    assert (res / "table2_trajectories" / "00_pred.txt").is_file()
+    for arch in ("combined", "separate"):
+        assert (res / "table2_trajectories" / arch / "00_pred.txt").is_file()
 
 
 # Two trainings each: 17-36 s measured on the shared 2-core machine, so marked slow.
@@ -313,7 +328,8 @@ def test_loss_curves_smoke(tiny_data, workspace, capsys):
     md = (res / "loss_curves.md").read_text()
     paper_preset = f"{loss_curves.analytic_params('paper', 'combined'):,}"
     for needle in ("~30 M", "~27.6 M", "~8 %", "roughly 20 epochs", paper_preset,
-                   "this implementation, synthetic"):
+                   "this implementation, synthetic", "s/step (same)",
+                   "combined network trains faster", "what differs between the variants"):
         assert needle in md, needle
     rows = _csv(res / "loss_curves.csv")
     assert sorted((r["arch"], r["epoch"]) for r in rows) == [
@@ -322,7 +338,41 @@ def test_loss_curves_smoke(tiny_data, workspace, capsys):
     info = json.loads((res / "loss_curves.json").read_text())
     assert info["params"]["separate"] > 0 and info["params"]["combined"] > 0
     assert info["timing"]["combined"]["median_epoch_s"] > 0
+    assert info["timing"]["separate"]["step_s"] > 0
+    assert len(info["curves"]["combined"]["end_s_mean"]) == 2
     assert (res / "loss_curves.png").stat().st_size > 1000
+
+
+def test_run_progress_gives_an_eta_from_the_runs_trained_so_far():
+    lines, clock = [], iter([0.0, 0.0, 600.0, 600.0, 600.0, 660.0, 660.0]).__next__
+    progress = C.RunProgress(3, log=lines.append)
+    progress._clock, progress.started = clock, 0.0
+    run = lambda reused: C.TrainedRun(Path("r"), None, 1, reused=reused)
+    progress.start("a")
+    progress.done(run(False))                  # trained in 600 s
+    progress.start("b")
+    progress.done(run(True))                   # reused: no time
+    progress.start("c")
+    assert "[run 1/3] a" in lines[0] and "ETA unknown" in lines[0]
+    assert "[run 2/3] b - 10.0 min elapsed, ETA 20 min" in lines[1]
+    assert "[run 3/3] c" in lines[2] and "ETA 10 min" in lines[2]
+
+
+def test_loss_curves_speed_verdict_compares_per_step_and_at_equal_wall_time():
+    verdict = script("loss_curves").training_speed_verdict
+    timing = {"combined": {"step_s": 0.3}, "separate": {"step_s": 0.4}}
+    curve = lambda ends, losses: {"end_s_mean": ends, "mean": losses}
+    faster = {"combined": curve([60, 120], [1.0, 0.8]), "separate": curve([80, 160], [1.1, 0.9])}
+    assert "trains faster holds here" in verdict(timing, faster)
+    assert "0.3000 s" not in verdict(timing, faster) and "(1.33x)" in verdict(timing, faster)
+    # Per step faster, but at the separate run's 2 min the separate loss is lower.
+    slower_loss = {"combined": curve([60, 120], [1.0, 0.95]),
+                   "separate": curve([80, 160], [0.9, 0.7])}
+    assert "holds only per step" in verdict(timing, slower_loss)
+    timing_slow = {"combined": {"step_s": 0.5}, "separate": {"step_s": 0.4}}
+    assert "does not hold" in verdict(timing_slow, slower_loss)
+    assert "not enough" in verdict({"combined": {"step_s": None},
+                                    "separate": {"step_s": 0.4}}, faster)
 
 
 def test_figures_smoke(tiny_data, workspace, capsys):

@@ -24,7 +24,10 @@ from st_monodepth.model import build_model
 TINY = ["data.height=32", "data.width=128", "model.num_blocks=4", "model.width_multiplier=0.125",
         "model.fc_units=[32, 32]", "model.pose_cnn_widths=[4, 8, 8, 16, 16, 16, 16]",
         "loss.num_scales=3", "train.batch_size=2", "train.log_every=1", "train.val_every=0",
-        "train.checkpoint_every=4", "data.augment_color=true"]
+        "train.checkpoint_every=4", "data.augment_color=true",
+        # The cpu preset compiles the step with XLA; at this size compiling costs more than it
+        # saves (test_xla_compiled_step_matches_the_graph_step covers the XLA step).
+        "train.jit_compile=false"]
 
 
 def tiny_config(*extra) -> Config:

@@ -16,10 +16,11 @@ from each other.
 from .args import SCALE_DEFAULTS, SCALES, add_common_args, load_config, scale_default
 from .data import (Data, default_synthetic, ensure_synthetic, file_digest, resolve_data,
                    synthetic_identity, synthetic_matches)
-from .report import (Report, escaped_rows, finish, fmt_pm, latex_escape, save_figure,
-                     setup_matplotlib, write_json, write_text)
-from .runs import (TrainedRun, code_version, describe_config, existing_run,
-                   first_step_staying_within, latest_checkpoint_step, main_run, run_dir_for,
+from .report import (Report, escaped_rows, finish, fmt_pm, latex_escape, machine_summary,
+                     save_figure, setup_matplotlib, write_json, write_text)
+from .runs import (RunProgress, TrainedRun, code_version, describe_config, existing_run,
+                   first_step_staying_within, latest_checkpoint_step, main_run, model_runs,
+                   run_dir_for,
                    run_hash, train_and_export, train_or_reuse, training_label,
                    training_seconds)
 from .scores import intrinsics_on_test_drives, train_mean_row
@@ -27,9 +28,10 @@ from .scores import intrinsics_on_test_drives, train_mean_row
 __all__ = ["SCALE_DEFAULTS", "SCALES", "add_common_args", "load_config", "scale_default",
            "Data", "default_synthetic", "ensure_synthetic", "file_digest", "resolve_data",
            "synthetic_identity", "synthetic_matches", "Report", "escaped_rows", "finish",
-           "fmt_pm", "latex_escape", "save_figure", "setup_matplotlib", "write_json",
-           "write_text", "TrainedRun", "code_version", "describe_config", "existing_run",
-           "first_step_staying_within", "latest_checkpoint_step", "main_run", "run_dir_for",
+           "fmt_pm", "latex_escape", "machine_summary", "save_figure", "setup_matplotlib", "write_json",
+           "write_text", "RunProgress", "TrainedRun", "code_version", "describe_config", "existing_run",
+           "first_step_staying_within", "latest_checkpoint_step", "main_run", "model_runs",
+           "run_dir_for",
            "run_hash", "train_and_export", "train_or_reuse", "training_label",
            "training_seconds", "intrinsics_on_test_drives",
            "train_mean_row"]

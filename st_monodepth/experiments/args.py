@@ -12,7 +12,8 @@ SCALES = ("cpu", "paper")
 # Per-scale defaults that are not part of the training config (the preset holds those).
 SCALE_DEFAULTS: dict[str, dict[str, Any]] = {
     # cpu: minutes-to-an-hour on a 2-core machine; paper: the paper's protocol (a GPU job).
-    "cpu": {"intrinsics_runs": 3, "loss_runs": 2, "loss_epochs": 3.0},
+    # cpu: five intrinsics runs, one per training drive of the default synthetic dataset.
+    "cpu": {"intrinsics_runs": 5, "loss_runs": 2, "loss_epochs": 3.0},
     "paper": {"intrinsics_runs": 10, "loss_runs": 10, "loss_epochs": 100.0},
 }
 

@@ -5,23 +5,57 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
+_STARTED = time.perf_counter()     # the importing script's start, near enough
+
+
+def machine_summary() -> str:
+    """CPU model, core count and the speed-relevant CPU flags: what a figure came from."""
+    from ..runtime import REPORTED_CPU_FLAGS, cpu_flags, cpu_model
+    flags = cpu_flags()
+    have = [f for f in REPORTED_CPU_FLAGS if f in flags]
+    return f"{cpu_model()}, {os.cpu_count()} cores, CPU flags: {' '.join(have) or 'none reported'}"
+
+
 @dataclass
 class Report:
     """A Markdown report: title, protocol lines, then sections of text/tables. What is
-    printed to stdout is exactly what is written to ``results/<stem>.md``."""
+    printed to stdout is exactly what is written to ``results/<stem>.md``.
+
+    Every report carries its provenance (:meth:`provenance`): commit, machine, date, the
+    script's wall time (since this package was imported, i.e. the script's start: training
+    included, a reused run's own training time is in its ``describe()``), and ``runs``, the
+    number of training runs behind it (set by the script)."""
     title: str
     protocol: list[str] = field(default_factory=list)
     sections: list[tuple[str, str]] = field(default_factory=list)
+    runs: int | None = None
+    _provenance: dict | None = field(default=None, repr=False)
 
     def add(self, heading: str, body: str) -> None:
         self.sections.append((heading, body.rstrip() + "\n"))
 
+    def provenance(self) -> dict:
+        """Fixed at the first call (the script's JSON and Markdown then agree)."""
+        if self._provenance is None:
+            from .runs import code_version
+            self._provenance = {
+                "commit": code_version(), "machine": machine_summary(),
+                "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+                "wall_time_s": round(time.perf_counter() - _STARTED, 1),
+                "runs": self.runs}
+        return self._provenance
+
     def markdown(self) -> str:
-        lines = [f"# {self.title}", "", "Protocol:", ""]
+        p = self.provenance()
+        runs = "" if p["runs"] is None else f"; training runs: {p['runs']}"
+        lines = [f"# {self.title}", "",
+                 f"Commit {p['commit']}; {p['machine']}; {p['date']}; wall time "
+                 f"{p['wall_time_s'] / 60:.1f} min for this invocation{runs}.", "", "Protocol:", ""]
         lines += [f"- {p}" for p in self.protocol]
         text = "\n".join(lines) + "\n"
         for heading, body in self.sections:

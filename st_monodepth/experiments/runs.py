@@ -211,6 +211,49 @@ def main_run(args, cfg, data: Data, tag: str = "combined",
                           progress=not args.no_progress, log=log)
 
 
+def model_runs(args, cfg, data: Data, archs=None,
+               log: Callable[[str], None] | None = print) -> dict[str, TrainedRun]:
+    """The models Tables I and II and the figures evaluate, by arch: ``--run`` alone if given
+    (under its own arch), else one run of ``cfg`` per arch of ``archs`` (default: both, the
+    paper's combined network and its separate baseline), trained or reused. Only
+    ``model.arch`` differs between them, so they are like for like."""
+    from ..config import ARCHS
+    if getattr(args, "run", None) is not None:
+        run = existing_run(args.run)
+        return {run.cfg.model.arch: run}
+    runs = {}
+    for arch in archs or ARCHS:
+        arch_cfg = cfg if cfg.model.arch == arch else cfg.override([f"model.arch={arch}"])
+        runs[arch] = main_run(args, arch_cfg, data, tag=arch, log=log)
+    return runs
+
+
+class RunProgress:
+    """One line per training run with elapsed time and an ETA, for scripts that train
+    several (the intrinsics study, the loss curves). The ETA is the mean time of the runs
+    trained so far (reused runs cost nothing) times the runs left; unknown before the first."""
+
+    def __init__(self, total: int, log: Callable[[str], None] | None = print):
+        import time
+        self.total, self.log, self._clock = total, log, time.perf_counter
+        self.started, self.trained_s, self.index = self._clock(), [], 0
+
+    def start(self, label: str) -> None:
+        if self.log:
+            elapsed = (self._clock() - self.started) / 60
+            left = self.total - self.index
+            eta = (f"ETA {sum(self.trained_s) / len(self.trained_s) * left / 60:.0f} min"
+                   if self.trained_s else "ETA unknown until a run has trained")
+            self.log(f"[run {self.index + 1}/{self.total}] {label} - {elapsed:.1f} min "
+                     f"elapsed, {eta}")
+        self._t0 = self._clock()
+
+    def done(self, run: TrainedRun) -> None:
+        if not run.reused:
+            self.trained_s.append(self._clock() - self._t0)
+        self.index += 1
+
+
 def training_label(data: Data, scale: str, run: TrainedRun) -> str:
     """How measured rows are labelled in every table."""
     return f"this implementation, {data.short} ({scale} scale, {run.steps} steps)"

@@ -29,7 +29,9 @@ TINY = ["data.height=32", "data.width=128", "model.num_blocks=4", "model.width_m
         "model.fc_units=[16, 16]", "model.pose_cnn_widths=[4, 8, 8, 16, 16, 16, 16]",
         "loss.num_scales=2", "train.batch_size=2", "train.log_every=1", "train.val_every=0",
         "train.image_every=0", "train.checkpoint_every=2", "train.keep_checkpoints=3",
-        "data.augment_color=false", "data.num_parallel_calls=1"]
+        "data.augment_color=false", "data.num_parallel_calls=1",
+        # No XLA (the cpu preset's): each restart would recompile the step.
+        "train.jit_compile=false"]
 
 
 def tiny_config(*extra: str):
