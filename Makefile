@@ -11,6 +11,10 @@ KITTI_ODOM ?=
 # A finished training run for table1/table2/figures to evaluate instead of training one
 # (e.g. RUN=runs/demo/run after `make demo`).
 RUN ?=
+# DRY_RUN=1: check the data against the split lists and print the planned runs with an
+# estimated time (from results/bench.json), train nothing.
+DRY_RUN ?=
+XARGS = $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW)) $(if $(DRY_RUN),--dry-run)
 PYTEST_ARGS ?=
 
 .PHONY: install test test-all demo reliability bench bench-quick table1 table2 intrinsics-study intrinsics-recovery observability-check loss-curves figures experiments clean
@@ -52,13 +56,13 @@ bench-quick: $(STAMP)
 	$(PY) tools/bench.py --json results/bench_quick.json --quick
 
 table1: $(STAMP)
-	$(PY) experiments/table1.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW)) $(if $(RUN),--run $(RUN))
+	$(PY) experiments/table1.py --scale $(SCALE) $(XARGS) $(if $(RUN),--run $(RUN))
 
 table2: $(STAMP)
-	$(PY) experiments/table2.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW)) $(if $(RUN),--run $(RUN)) $(if $(KITTI_ODOM),--kitti-odom $(KITTI_ODOM))
+	$(PY) experiments/table2.py --scale $(SCALE) $(XARGS) $(if $(RUN),--run $(RUN)) $(if $(KITTI_ODOM),--kitti-odom $(KITTI_ODOM))
 
 intrinsics-study: $(STAMP)
-	$(PY) experiments/intrinsics_study.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW))
+	$(PY) experiments/intrinsics_study.py --scale $(SCALE) $(XARGS)
 
 ## The intrinsics verdict against what was learned: turning vs straight synthetic footage,
 ## cpu preset (results/observability_check.md).
@@ -71,11 +75,11 @@ intrinsics-recovery: $(STAMP)
 	$(PY) experiments/intrinsics_recovery.py --out results
 
 loss-curves: $(STAMP)
-	$(PY) experiments/loss_curves.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW))
+	$(PY) experiments/loss_curves.py --scale $(SCALE) $(XARGS)
 
 ## Qualitative depth figure (paper Fig. 4 analogue) from the Table I model.
 figures: $(STAMP)
-	$(PY) experiments/figures.py --scale $(SCALE) $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW)) $(if $(RUN),--run $(RUN))
+	$(PY) experiments/figures.py --scale $(SCALE) $(XARGS) $(if $(RUN),--run $(RUN))
 
 experiments: table1 table2 intrinsics-study loss-curves figures
 

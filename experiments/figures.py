@@ -85,6 +85,11 @@ def main(argv=None):
     data = C.resolve_data(args, need_raw=args.run is None and args.model is None)
     if data.test_split is None:
         raise ValueError("no test split (pass --test-split)")
+    if args.dry_run:
+        cfg = C.load_config(args)
+        planned = [] if args.model is not None else \
+            C.planned_model_runs(args, cfg, data, archs=["combined"])
+        return C.dry_run("figures", args, data, planned, cfg.data.src_offsets)
     if args.model is not None:
         predictor, meta = load_predictor(model=args.model)
         source = f"SavedModel {args.model}"

@@ -136,6 +136,17 @@ def main(argv=None):
     from st_monodepth.export import load_predictor
 
     split_dir = args.runs_dir / args.scale / data.kind / "intrinsics_splits"
+    if args.dry_run:
+        # The drives were found with both cameras by sequences(); each run trains on all
+        # frames of its drive (the split is written when it trains).
+        planned = []
+        for i, drive in enumerate(drives):
+            cfg = copy.deepcopy(base_cfg)
+            cfg.train.seed = base_cfg.train.seed + i
+            planned.append(C.PlannedRun(f"intrinsics {date}/{drive}, seed {cfg.train.seed}", cfg))
+        return C.dry_run("intrinsics_study", args, dataclasses.replace(
+            data, train_split=None, val_split=None, test_split=None), planned,
+            base_cfg.data.src_offsets, need_test=False)
     per_run, learned = [], []
     gt = None
     runs = []

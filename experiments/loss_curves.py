@@ -183,7 +183,8 @@ def main(argv=None):
 
     n_train = len(kitti.RawDataset(data.raw_root, kitti.read_split(data.train_split),
                                    base.data.src_offsets,
-                                   skip_unreadable=base.data.skip_unreadable))
+                                   # a dry run lists what is missing instead
+                                   skip_unreadable=base.data.skip_unreadable or args.dry_run))
     steps_per_epoch = int(math.ceil(n_train / base.train.batch_size))
     if args.steps is None:
         base.train.steps = max(1, int(math.ceil(epochs * n_train / base.train.batch_size)))
@@ -192,14 +193,24 @@ def main(argv=None):
         raise ValueError(f"{base.train.steps} steps are less than one epoch "
                          f"({steps_per_epoch} steps)")
 
+    def run_cfg(arch, r):
+        cfg = copy.deepcopy(base)
+        cfg.model.arch = arch
+        cfg.train.seed = base.train.seed + r
+        return cfg
+
+    if args.dry_run:
+        planned = [C.PlannedRun(f"loss curves {arch}, seed {base.train.seed + r}",
+                                run_cfg(arch, r), C.run_dir_for(args, data, run_cfg(arch, r),
+                                                                f"loss-{arch}", data.train_split))
+                   for r in range(runs) for arch in ARCHS]
+        return C.dry_run("loss_curves", args, data, planned, base.data.src_offsets, need_test=False)
     trained: dict[str, list] = {a: [] for a in ARCHS}
     stats: dict[str, list] = {a: [] for a in ARCHS}
     progress = C.RunProgress(runs * len(ARCHS))
     for r in range(runs):
         for arch in ARCHS:
-            cfg = copy.deepcopy(base)
-            cfg.model.arch = arch
-            cfg.train.seed = base.train.seed + r
+            cfg = run_cfg(arch, r)
             progress.start(f"{arch}, seed {cfg.train.seed}, {cfg.train.steps} steps")
             run = C.train_or_reuse(C.run_dir_for(args, data, cfg, f"loss-{arch}",
                                                  data.train_split), cfg, data.raw_root,

@@ -83,6 +83,9 @@ def main(argv=None):
     data = C.resolve_data(args, need_raw=args.run is None)
     if data.test_split is None:
         raise ValueError("no test split (pass --test-split)")
+    if args.dry_run:
+        return C.dry_run("table1", args, data, C.planned_model_runs(args, cfg, data),
+                         cfg.data.src_offsets)
     runs = C.model_runs(args, cfg, data)
 
     from st_monodepth.evaluation import protocols

@@ -100,6 +100,9 @@ def main(argv=None):
         sequences = list(P.TABLE2_SEQUENCES)
     if not sequences:
         raise ValueError(f"no odometry sequences in {data.odom_root}")
+    if args.dry_run:
+        return C.dry_run("table2", args, data, C.planned_model_runs(args, cfg, data),
+                         cfg.data.src_offsets, need_test=False, odometry=sequences)
     runs = C.model_runs(args, cfg, data)
 
     import numpy as np

@@ -523,3 +523,13 @@ def test_table_formatters(tmp_path):
     assert read[0] == cols
     assert read[1] == ["Ours", "0.14123", "5.6291", ""]
     assert float(read[2][2]) != float(read[2][2])      # NaN survives as "nan"
+
+
+def test_parse_markdown_tables_reads_back_what_format_markdown_table_wrote():
+    from st_monodepth.evaluation import format_markdown_table, parse_markdown_tables
+    rows = [{"name": "a", "x": 1.23456, "y": None}, {"name": "b", "x": 2.0, "y": 3}]
+    text = ("intro | not a table\n\n" + format_markdown_table(rows, ["name", "x", "y"], ".2f")
+            + "\nbetween\n\n" + format_markdown_table(rows[:1], ["name"], headers=["N"]))
+    first, second = parse_markdown_tables(text)
+    assert first == [{"name": "a", "x": "1.23", "y": "-"}, {"name": "b", "x": "2.00", "y": "3"}]
+    assert second == [{"N": "a"}]

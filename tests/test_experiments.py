@@ -438,3 +438,43 @@ def test_observability_check_judges_verdicts_against_what_was_learned():
                       "straight: fx ends > 10 % off, not called determined"]
     text = O.markdown(good, O.checks(good), 60.0)
     assert "| turning | fx | 145.0 → 148.7 | -2.5 % | determined (0.20, 300) |" in text
+
+
+def test_dry_run_names_every_missing_file_and_plans_the_runs(make_fake_raw_root, tmp_path,
+                                                            capsys):
+    from st_monodepth.data.kitti import SplitEntry
+    date, drive = "2011_09_26", "2011_09_26_drive_0001_sync"
+    fake = make_fake_raw_root(drives={(date, drive): 6})
+    train = fake.write_split(fake.entries[1:5], "train.txt")
+    # Two lines of another drive (absent) and one frame past the end; the Velodyne scans of
+    # the test lines are absent too.
+    gone = [SplitEntry(date, "2011_09_26_drive_0002_sync", 3, "l"),
+            SplitEntry(date, "2011_09_26_drive_0002_sync", 4, "l"), SplitEntry(date, drive, 9, "l")]
+    test = fake.write_split(fake.entries[2:4] + gone, "test.txt")
+    bench = tmp_path / "bench.json"
+    bench.write_text(json.dumps({"train": [{"arch": "combined", "precision": "float32",
+                                            "height": 64, "width": 256, "step_s": 0.5}]}))
+    args = ["--kitti-raw", str(fake.root), "--train-split", str(train), "--test-split",
+            str(test), "--runs-dir", str(tmp_path / "runs"), "--results",
+            str(tmp_path / "results"), "--dry-run", "--bench", str(bench),
+            "--set", "train.precision=float32"]
+    table1 = script("table1")
+    assert table1.main(args) == 1
+    out = capsys.readouterr().out
+    assert "3 of 5 lines cannot be read" in out
+    assert "2011_09_26_drive_0002_sync does not exist" in out
+    assert "0000000009.png does not exist" in out
+    assert "5 Velodyne scans (the depth GT) are missing" in out
+    assert "planned runs (2):" in out and "combined, 256x64, batch 4" in out
+    assert "1800 steps x 0.500 s/step" in out and "~0.2 h" in out      # combined: bench
+    assert "no bench figure for separate/float32 at 256x64" in out     # separate: none
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "results").exists()
+    # Complete data: exit 0 and no problem lines.
+    test_ok = fake.write_split(fake.entries[2:4], "test_ok.txt")
+    for e in fake.entries[2:4]:
+        p = fake.root / date / drive / "velodyne_points" / "data" / f"{e.frame:010d}.bin"
+        p.parent.mkdir(parents=True, exist_ok=True)
+        np.zeros((4, 4), np.float32).tofile(p)
+    args[args.index(str(test))] = str(test_ok)
+    assert table1.main(args) == 0
+    assert "data: complete for these splits" in capsys.readouterr().out

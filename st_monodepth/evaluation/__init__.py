@@ -24,7 +24,7 @@ evo's APE with Umeyama alignment.
 from .depth import (DEPTH_METRIC_NAMES, EIGEN_CROP, GARG_CROP, crop_mask, depth_metrics, disparity_to_gt_depth,
                     evaluate_depth_set, garg_crop_mask, post_process_disparity, train_mean_baseline)
 from .intrinsics import intrinsics_report, intrinsics_rows, observability_bound
-from .tables import format_latex_table, format_markdown_table, write_csv
+from .tables import format_latex_table, format_markdown_table, parse_markdown_tables, write_csv
 from .trajectory import (LoadedTrajectory, align_trajectory, ate5, ate5_from_relative, chain_relative_poses,
                          load_trajectory, pose_vectors_to_matrices, relative_poses_from_absolute, snippet_ate,
                          trajectory_metrics, write_kitti_poses, write_tum_trajectory)
@@ -41,5 +41,5 @@ __all__ = [
     # intrinsics
     "observability_bound", "intrinsics_report", "intrinsics_rows",
     # tables
-    "format_markdown_table", "format_latex_table", "write_csv",
+    "format_markdown_table", "format_latex_table", "parse_markdown_tables", "write_csv",
 ]

@@ -46,6 +46,22 @@ def format_markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[s
     return "\n".join(lines) + "\n"
 
 
+def parse_markdown_tables(text: str) -> list[list[dict[str, str]]]:
+    """Every GitHub-markdown table in ``text`` (as :func:`format_markdown_table` writes
+    them), each a list of ``{header: cell}`` rows with the cells stripped: what a reader of
+    a results file sees, for checking it against the JSON written beside it."""
+    tables, block = [], []
+    for line in text.splitlines() + [""]:
+        if line.startswith("|") and line.rstrip().endswith("|"):
+            block.append([c.strip() for c in line.strip()[1:-1].split("|")])
+            continue
+        if len(block) >= 2 and set("".join(block[1])) <= set("-: "):
+            header = block[0]
+            tables.append([dict(zip(header, row)) for row in block[2:]])
+        block = []
+    return tables
+
+
 _LATEX_ESCAPES = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$",
                   "#": r"\#", "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
                   "^": r"\textasciicircum{}"}

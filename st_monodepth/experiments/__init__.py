@@ -6,6 +6,8 @@ apart by concern:
 * :mod:`.data` - the data a script runs on: the synthetic default dataset, or KITTI roots
   with monodepth2's split lists;
 * :mod:`.runs` - training runs trained, resumed or reused under a hash of config and data;
+* :mod:`.plan` - ``--dry-run``: the data checked against the split lists, the planned runs
+  and their estimated time;
 * :mod:`.scores` - Table I's Train Set Mean on our data, Table III on synthetic test drives;
 * :mod:`.report` - Markdown reports, LaTeX cells, JSON and figures;
 * :mod:`.paper_results` - the paper's published numbers, for the tables' reference rows.
@@ -23,6 +25,7 @@ from .runs import (RunProgress, TrainedRun, code_version, describe_config, exist
                    run_dir_for,
                    run_hash, train_and_export, train_or_reuse, training_label,
                    training_seconds)
+from .plan import PlannedRun, dry_run, planned_model_runs
 from .scores import intrinsics_on_test_drives, train_mean_row
 
 __all__ = ["SCALE_DEFAULTS", "SCALES", "add_common_args", "load_config", "scale_default",
@@ -34,4 +37,4 @@ __all__ = ["SCALE_DEFAULTS", "SCALES", "add_common_args", "load_config", "scale_
            "run_dir_for",
            "run_hash", "train_and_export", "train_or_reuse", "training_label",
            "training_seconds", "intrinsics_on_test_drives",
-           "train_mean_row"]
+           "train_mean_row", "PlannedRun", "dry_run", "planned_model_runs"]

@@ -54,6 +54,13 @@ def add_common_args(p: argparse.ArgumentParser, runs: bool = False, train: bool 
                        "preset's)")
         add_set_arg(t)
         t.add_argument("--no-progress", action="store_true", help="no training progress bar")
+        t.add_argument("--dry-run", action="store_true",
+                       help="check the data against the split lists (naming every missing "
+                            "file), print the planned runs with an estimated time from "
+                            "--bench, and stop")
+        t.add_argument("--bench", type=Path, default=Path("results", "bench.json"),
+                       help="make bench's JSON, for --dry-run's time estimate (default: "
+                            "results/bench.json)")
         if runs:
             t.add_argument("--runs", type=int, help="number of independent runs (default: per "
                            "scale)")

@@ -9,6 +9,7 @@ run folder instead.
 from __future__ import annotations
 
 import hashlib
+import copy
 import json
 import os
 from dataclasses import dataclass
@@ -223,7 +224,8 @@ def model_runs(args, cfg, data: Data, archs=None,
         return {run.cfg.model.arch: run}
     runs = {}
     for arch in archs or ARCHS:
-        arch_cfg = cfg if cfg.model.arch == arch else cfg.override([f"model.arch={arch}"])
+        # override() works in place: never change the caller's config.
+        arch_cfg = copy.deepcopy(cfg).override([f"model.arch={arch}"])
         runs[arch] = main_run(args, arch_cfg, data, tag=arch, log=log)
     return runs
 
