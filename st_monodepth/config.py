@@ -24,6 +24,7 @@ PRESET_DIR = Path(__file__).resolve().parent.parent / "experiments" / "configs"
 Arch = Literal["combined", "separate"]
 MotionFeatures = Literal["flatten", "gap"]
 IntrinsicsMode = Literal["learned", "calibrated"]
+IntrinsicsHead = Literal["fc", "per_sequence"]
 LrSchedule = Literal["constant", "exponential", "step"]
 Precision = Literal["auto", "float32", "mixed_bfloat16"]
 OnNonFinite = Literal["stop", "skip"]
@@ -37,6 +38,7 @@ ParameterGroup = Literal["encoder", "decoder", "pose_cnn", "motion_code", "trans
 ARCHS: tuple[str, ...] = get_args(Arch)
 MOTION_FEATURES: tuple[str, ...] = get_args(MotionFeatures)
 INTRINSICS_MODES: tuple[str, ...] = get_args(IntrinsicsMode)
+INTRINSICS_HEADS: tuple[str, ...] = get_args(IntrinsicsHead)
 LR_SCHEDULES: tuple[str, ...] = get_args(LrSchedule)
 PRECISIONS: tuple[str, ...] = get_args(Precision)
 ON_NONFINITE: tuple[str, ...] = get_args(OnNonFinite)
@@ -106,6 +108,13 @@ class ModelConfig:
     # method); the trainer fills `calibration` = (fx/W, fy/H, x0/W, y0/H) from the data.
     intrinsics: IntrinsicsMode = "learned"
     calibration: tuple[float, ...] = ()
+    # What learns K in "learned" mode. "fc": the paper's intrinsics FC group, K per frame
+    # pair. "per_sequence" (Fang et al., ICRA 2022; not the paper's method): one learnable K
+    # per calibration, i.e. per KITTI drive date, listed in calibration_dates (index i = the
+    # i-th date; the trainer fills it with the training split's sorted dates). A date not in
+    # the list gets the mean of the learned entries (docs/architecture.md).
+    intrinsics_head: IntrinsicsHead = "fc"
+    calibration_dates: tuple[str, ...] = ()
 
 
 @dataclass
@@ -214,6 +223,7 @@ class Config:
                 raise ConfigError(f"config section '{name}' must be a mapping, got {values!r}")
             for key, value in values.items():
                 _set_field(section, name, key, value)
+        _check_combinations(cfg)
         return cfg
 
     @classmethod
@@ -247,6 +257,7 @@ class Config:
             except yaml.YAMLError as e:
                 raise ConfigError(f"override '{a}': cannot parse value: {e}") from e
             _set_field(getattr(self, section_name), section_name, key.strip(), value)
+        _check_combinations(self)
         return self
 
 
@@ -284,6 +295,17 @@ def _line_of(text: str, message: str) -> str:
             if message.startswith((name + ":", name + " ", name + ".")) or f"'{name}'" in message:
                 return f":{key.start_mark.line + 1}"
     return ""
+
+
+def _check_combinations(cfg: Config) -> None:
+    """Refuse settings that are each valid but contradict each other (after a whole file or
+    override list is applied, so the order of the keys does not matter)."""
+    m = cfg.model
+    if m.intrinsics_head == "per_sequence" and m.intrinsics == "calibrated":
+        raise ConfigError("model.intrinsics_head: 'per_sequence' learns K, but "
+                          "model.intrinsics: 'calibrated' takes K from the calibration; "
+                          "use model.intrinsics=learned with per_sequence, or "
+                          "model.intrinsics_head=fc with calibrated")
 
 
 def _set_field(section: Any, section_name: str, key: str, value: Any) -> None:
@@ -329,6 +351,10 @@ def _coerce(tp: Any, value: Any, where: str) -> Any:
                 raise ConfigError(f"{where}: expected a number, got {value!r}")
             return float(value)
         if tp is str:
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                # YAML reads 2011_09_26 as the integer 20110926: refuse rather than guess.
+                raise ConfigError(f"{where}: expected text, got the number {value!r}; quote "
+                                  "it (YAML reads an unquoted 2011_09_26 as 20110926)")
             return "" if value is None else str(value)
     except (TypeError, ValueError) as e:
         if isinstance(e, ConfigError):

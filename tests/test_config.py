@@ -1,8 +1,9 @@
 import pytest
+import yaml
 
-from st_monodepth.config import (ARCHS, INTRINSICS_MODES, LR_SCHEDULES, MOTION_FEATURES,
-                                 ON_NONFINITE, PRECISIONS, STRATEGIES, Config, ConfigError,
-                                 resolve_preset)
+from st_monodepth.config import (ARCHS, INTRINSICS_HEADS, INTRINSICS_MODES, LR_SCHEDULES,
+                                 MOTION_FEATURES, ON_NONFINITE, PRECISIONS, STRATEGIES, Config,
+                                 ConfigError, resolve_preset)
 
 
 def test_presets_load_and_differ():
@@ -59,7 +60,7 @@ def test_unknown_section_in_yaml(tmp_path):
 
 @pytest.mark.parametrize("key, allowed", [
     ("model.arch", ARCHS), ("model.motion_features", MOTION_FEATURES),
-    ("model.intrinsics", INTRINSICS_MODES),
+    ("model.intrinsics", INTRINSICS_MODES), ("model.intrinsics_head", INTRINSICS_HEADS),
     ("train.lr_schedule", LR_SCHEDULES), ("train.precision", PRECISIONS),
     ("train.on_nonfinite", ON_NONFINITE), ("train.strategy", STRATEGIES),
 ])
@@ -95,3 +96,37 @@ def test_a_bad_value_in_a_yaml_file_names_the_file_key_and_line(tmp_path):
     p.write_text("train:\n  steps: 3\n  stpes: 4\n")
     with pytest.raises(ConfigError, match=rf"^{p}:3: unknown key 'train\.stpes'"):
         Config.load(p)
+
+
+def test_intrinsics_head_defaults_to_the_papers_fc_group():
+    assert INTRINSICS_HEADS == ("fc", "per_sequence")
+    for cfg in (Config(), Config.load("paper"), Config.load("cpu")):
+        assert cfg.model.intrinsics_head == "fc" and cfg.model.calibration_dates == ()
+    cfg = Config().override(["model.intrinsics_head=per_sequence",
+                             "model.calibration_dates=['2011_09_26', '2011_09_30']"])
+    assert cfg.model.calibration_dates == ("2011_09_26", "2011_09_30")
+    assert Config.from_dict(yaml.safe_load(cfg.to_yaml())) == cfg     # dumped quoted
+    # Unquoted, YAML reads a date as the integer 20110926: refused, not turned into "20110926".
+    with pytest.raises(ConfigError, match=r"model\.calibration_dates: expected text, got the "
+                                          r"number 20110926; quote it"):
+        Config().override(["model.calibration_dates=[2011_09_26]"])
+
+
+def test_per_sequence_with_calibrated_intrinsics_is_refused_at_load(tmp_path):
+    want = "model.intrinsics_head: 'per_sequence' learns K, but model.intrinsics: 'calibrated'"
+    for order in (["model.intrinsics=calibrated", "model.intrinsics_head=per_sequence"],
+                  ["model.intrinsics_head=per_sequence", "model.intrinsics=calibrated"]):
+        with pytest.raises(ConfigError, match=want):
+            Config().override(order)
+    with pytest.raises(ConfigError, match=want):       # one at a time: the second is refused
+        Config().override(["model.intrinsics=calibrated"]).override(
+            ["model.intrinsics_head=per_sequence"])
+    p = tmp_path / "bad.yaml"
+    p.write_text("model:\n  intrinsics: calibrated\n  arch: combined\n"
+                 "  intrinsics_head: per_sequence\n")
+    with pytest.raises(ConfigError) as e:
+        Config.load(p)
+    assert str(e.value).startswith(f"{p}:4: {want}")
+    # Each alone, and per_sequence with learned K, are fine.
+    Config().override(["model.intrinsics=calibrated", "model.intrinsics_head=fc"])
+    Config().override(["model.intrinsics=learned", "model.intrinsics_head=per_sequence"])
