@@ -15,7 +15,7 @@ import tensorflow as tf
 from .config import ModelConfig, scaled_widths
 from .networks.common import validate as _validate, validate_motion as _validate_motion
 from .networks.depth import DISP_KERNEL as _DISP_KERNEL, decoder_out_widths as _decoder_out_widths
-from .networks.motion import HEADS as _HEADS, HEAD_SIZES as _HEAD_SIZES
+from .networks.motion import HEADS as _HEADS, HEAD_SIZES as _HEAD_SIZES, fc_heads as _fc_heads
 
 __all__ = ["count_parameters", "LayerSpec", "architecture_plan", "motion_feature_width",
            "flops_breakdown", "forward_gflops", "profiled_flops"]
@@ -76,8 +76,10 @@ def architecture_plan(cfg: ModelConfig, height: int, width: int) -> list[LayerSp
     Mirrors the construction in st_monodepth/networks; tests check it against the built model's
     parameter count and against tf.profiler's FLOP count. Parts: ``encoder``, ``decoder``,
     ``pose_cnn`` (separate), ``motion_code`` (combined with ``motion_code_channels > 0``: the
-    1x1 conv on one frame's bottleneck) and the three FC groups, whose first layer reads
-    ``motion_feature_width(cfg, height, width)`` features."""
+    1x1 conv on one frame's bottleneck) and the FC groups the model runs (the intrinsics one
+    only when it predicts K: ``networks.motion.fc_heads``), whose first layer reads
+    ``motion_feature_width(cfg, height, width)`` features. ``intrinsics_head=per_sequence``'s
+    table (4 parameters per calibration) is no layer and not in the plan."""
     _validate(cfg, height, width)
     _validate_motion(cfg)
     n = cfg.num_blocks
@@ -117,7 +119,7 @@ def architecture_plan(cfg: ModelConfig, height: int, width: int) -> list[LayerSp
         plan.append(LayerSpec("motion_code", "motion_code", "conv", 1, widths[-1],
                               cfg.motion_code_channels, hw[n], hw[n]))
     features = motion_feature_width(cfg, height, width)
-    for head in _HEADS:
+    for head in _fc_heads(cfg):
         d = features
         for j, u in enumerate(cfg.fc_units, start=1):
             plan.append(LayerSpec(head, f"fc{j}", "dense", 1, d, u, (1, 1), (1, 1)))

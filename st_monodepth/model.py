@@ -46,7 +46,8 @@ from .geometry import rotation_matrix as _rotation_matrix
 from .networks.common import (ARCHS, MOTION_FEATURES, Seeds, he, softplus_inverse, validate,
                               validate_motion)
 from .networks.depth import DepthDecoder, DepthEncoder, wire_depth_net as _wire_depth_net
-from .networks.motion import CalibratedIntrinsics, FCGroup, PixelIntrinsics, PoseCNN
+from .networks.motion import (CalibratedIntrinsics, FCGroup, PixelIntrinsics, PoseCNN,
+                              SequenceIntrinsics)
 
 __all__ = ["STMonoDepth", "build_model", "count_parameters", "forward_gflops",
            "flops_breakdown", "architecture_plan", "motion_feature_width", "profiled_flops",
@@ -126,6 +127,12 @@ class STMonoDepth(keras.Model):
         # constructed so that every other layer gets the same seed in both modes.
         self.calibrated_intrinsics = (CalibratedIntrinsics(cfg.calibration, name="intrinsics")
                                       if cfg.intrinsics == "calibrated" else None)
+        # per_sequence never calls the FC group either (constructed above for the same
+        # reason); its K per calibration starts at the FC group's bias, so fc and per_sequence
+        # runs of one seed start from the same intrinsics.
+        self.sequence_intrinsics = (
+            SequenceIntrinsics(len(cfg.calibration_dates), intr_bias, name="intrinsics")
+            if cfg.intrinsics_head == "per_sequence" else None)
         self.code_pool = self.pair_features = None
         if cfg.arch == "combined":
             self.code_pool = (keras.layers.Flatten(name="motion_flatten")
@@ -190,10 +197,27 @@ class STMonoDepth(keras.Model):
     def _motion_outputs(self, features, image) -> dict:
         return {"rotation": self.rotation_head.predict(features),
                 "translation": self.translation_head.predict(features),
-                "intrinsics": (self.calibrated_intrinsics(features, image)
-                               if self.calibrated_intrinsics is not None else
-                               self.pixel_intrinsics(self.intrinsics_head.predict(features),
-                                                     image))}
+                "intrinsics": self._intrinsics(features, image)}
+
+    def _intrinsics(self, features, image):
+        """K of the functional models: per_sequence gives its default (they take no
+        calibration index; ``call`` / ``motion`` look the sample's K up instead)."""
+        if self.calibrated_intrinsics is not None:
+            return self.calibrated_intrinsics(features, image)
+        if self.sequence_intrinsics is not None:
+            return self.sequence_intrinsics(features, image)
+        return self.pixel_intrinsics(self.intrinsics_head.predict(features), image)
+
+    def _sequence_lookup(self, out: dict, image, calibration_index) -> dict:
+        """per_sequence with an index: ``out`` with each sample's K in ``intrinsics``
+        (``[N, 4]``, or ``[N, S, 4]``: one K for all of a sample's pairs); else ``out``."""
+        if self.sequence_intrinsics is None or calibration_index is None:
+            return out
+        intr = out["intrinsics"]
+        k = self.sequence_intrinsics(intr, image, calibration_index=calibration_index)
+        if len(intr.shape) == 3:
+            k = tf.broadcast_to(k[:, None], tf.shape(intr))
+        return {**out, "intrinsics": k}
 
     def _fixed_size(self) -> bool:
         """Whether the motion path only works at the training size (flattened codes)."""
@@ -208,21 +232,27 @@ class STMonoDepth(keras.Model):
         self._check_images(images)
         return _as_list(self.depth_net(images, training=training))
 
-    def motion(self, image_t, image_src, training=None):
+    def motion(self, image_t, image_src, training=None, calibration_index=None):
         """``image_t``, ``image_src`` ``[N, H, W, 3]`` -> dict ``rotation`` ``[N, 3]``,
         ``translation`` ``[N, 3]``, ``intrinsics`` ``[N, 4]`` (pixels of the input size) of
-        ``T_src_to_t``."""
+        ``T_src_to_t``. ``calibration_index`` (int ``[N]``, per_sequence only): each pair's
+        calibration; without it per_sequence gives its default K."""
         for images in (image_t, image_src):
             self._check_images(images)
             self._check_motion_size(images)
-        return dict(self.motion_net([image_t, image_src], training=training))
+        out = dict(self.motion_net([image_t, image_src], training=training))
+        return self._sequence_lookup(out, image_t, calibration_index)
 
-    def call(self, left, training=None, src_offsets=None):
+    def call(self, left, training=None, src_offsets=None, calibration_index=None):
         """``src_offsets`` (the data's frame offsets of the sources, e.g. ``(-1, 1)``): pairs
         with a later source are fed to the motion heads in temporal order, (t', t), and the
         predicted ``T_t_to_src`` is inverted. The heads then always predict motion forward
         in time, so a constant-velocity bias is learnable; fed in the given order, the t-1 and
-        t+1 motions have opposite signs and the head's initial best guess is no motion."""
+        t+1 motions have opposite signs and the head's initial best guess is no motion.
+
+        ``calibration_index`` (int ``[B]``, the batch key of that name; per_sequence only):
+        the sample's calibration, whose K all its pairs get; None (or an index outside the
+        list) gives the default K. The other heads ignore it."""
         if len(left.shape) != 5:
             raise ValueError(f"model input must be [B, F, H, W, 3], got shape {left.shape}")
         if left.shape[1] is not None and left.shape[1] < 2:
@@ -269,6 +299,7 @@ class STMonoDepth(keras.Model):
             sw = tf.broadcast_to(swap, tf.shape(rot))
             out["rotation"] = tf.where(sw, -rot, rot)
             out["translation"] = tf.where(sw, inv_trans, trans)
+        out = self._sequence_lookup(out, frames, calibration_index)
         out["disp"] = [tf.reshape(d, [b, f, _dim(d, 1), _dim(d, 2), 2]) for d in disps]
         return out
 
@@ -307,11 +338,23 @@ class STMonoDepth(keras.Model):
                   "translation": list(self.translation_head.trainable_variables),
                   "rotation": list(self.rotation_head.trainable_variables),
                   "intrinsics": list(self.intrinsics_head.trainable_variables)}
+        if self.sequence_intrinsics is not None:   # the same group: its lr options apply
+            groups["intrinsics"] += list(self.sequence_intrinsics.trainable_variables)
         if self.motion_reduce is not None:   # shared by the three FC groups: its own group
             groups["motion_code"] = list(self.motion_reduce.trainable_variables)
         if self.pose_cnn is not None:
             groups["pose_cnn"] = list(self.pose_cnn.trainable_variables)
         return groups
+
+    def learned_calibrations(self) -> tuple[dict[str, np.ndarray], np.ndarray] | None:
+        """per_sequence: ``({date: K}, default K)``, each K float32 ``[4]`` = (fx, fy, x0, y0)
+        in pixels of the training size, the default being what a date not in
+        ``calibration_dates`` gets; None for the other heads."""
+        if self.sequence_intrinsics is None:
+            return None
+        size = tf.constant([self.width, self.height], tf.float32)
+        rows = self.sequence_intrinsics.table(size).numpy()
+        return dict(zip(self.cfg.calibration_dates, rows[:-1])), rows[-1]
 
     def get_config(self):
         cfg = {k: list(v) if isinstance(v, tuple) else v

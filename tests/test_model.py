@@ -347,3 +347,125 @@ def test_mixed_bfloat16(bfloat16_policy, arch):
                for g in grads)
     intr = out["intrinsics"].numpy()[0, 0] / [W, H, W, H]
     np.testing.assert_allclose(intr, m.init_intrinsics, atol=2e-2)
+
+
+# -- model.intrinsics_head=per_sequence ---------------------------------------------------
+DATES = ("2011_09_26", "2011_09_28", "2011_09_30")
+
+
+def per_sequence(arch: str, **changes) -> ModelConfig:
+    return small(arch, intrinsics_head="per_sequence", calibration_dates=DATES, **changes)
+
+
+@pytest.fixture(scope="module")
+def per_sequence_models():
+    return {arch: build_model(per_sequence(arch), H, W, seed=0)
+            for arch in ("combined", "separate")}
+
+
+def _pixels(raw: np.ndarray) -> np.ndarray:
+    """PixelIntrinsics' parametrisation in numpy: raw [..., 4] -> (fx, fy, x0, y0) px."""
+    softplus = np.log1p(np.exp(raw[..., :2]))
+    return np.concatenate([softplus * [W, H], (0.5 + raw[..., 2:]) * [W, H]], axis=-1)
+
+
+def test_per_sequence_config_is_checked_when_the_model_is_built():
+    with pytest.raises(ValueError, match="needs model.calibration_dates"):
+        build_model(small("combined", intrinsics_head="per_sequence"), H, W)
+    with pytest.raises(ValueError, match="cannot be combined with model.intrinsics=calibrated"):
+        build_model(per_sequence("combined", intrinsics="calibrated",
+                                 calibration=(0.5, 1.5, 0.5, 0.5)), H, W)
+    with pytest.raises(ValueError, match="lists a date twice"):
+        build_model(small("combined", intrinsics_head="per_sequence",
+                          calibration_dates=("a", "a")), H, W)
+    with pytest.raises(ValueError, match="intrinsics_head must be one of"):
+        build_model(small("combined", intrinsics_head="perseq"), H, W)
+
+
+@pytest.mark.parametrize("arch", ["combined", "separate"])
+def test_per_sequence_starts_where_the_fc_group_starts(per_sequence_models, models, arch):
+    """Same seed: the same draw of initial intrinsics for every calibration, and every
+    other weight identical (the unused FC group still takes its seeds)."""
+    m, fc = per_sequence_models[arch], models[arch]
+    raw = m.sequence_intrinsics.raw.numpy()
+    assert raw.shape == (len(DATES), 4)
+    init = np.array(fc.init_intrinsics) * [W, H, W, H]
+    np.testing.assert_allclose(_pixels(raw), np.tile(init, (len(DATES), 1)), rtol=1e-5)
+    # The FC group's output bias is that draw; its tiny kernel keeps outputs within ~1e-3.
+    np.testing.assert_allclose(raw[0], fc.intrinsics_head.out.bias.numpy(), rtol=1e-6)
+    x = _frames(2, 3, seed=5)
+    np.testing.assert_allclose(m(x)["intrinsics"].numpy() / [W, H, W, H],
+                               fc(x)["intrinsics"].numpy() / [W, H, W, H], atol=2e-3)
+    shared = {v.path: v.numpy() for v in fc.weights}
+    for v in m.weights:
+        if v.path in shared:
+            np.testing.assert_array_equal(v.numpy(), shared[v.path], err_msg=v.path)
+    assert {v.path for v in m.weights} - set(shared) == {"intrinsics/raw"}
+    assert m.intrinsics_head.trainable_variables == []        # built, never called
+
+
+@pytest.mark.parametrize("arch", ["combined", "separate"])
+def test_per_sequence_outputs_the_learned_values_per_index(per_sequence_models, arch):
+    m = per_sequence_models[arch]
+    raw = np.array([[0.1, 0.9, -0.05, 0.02], [0.5, 1.4, 0.03, -0.04], [-0.2, 1.1, 0.0, 0.1]],
+                   np.float32)
+    old = m.sequence_intrinsics.raw.numpy()
+    m.sequence_intrinsics.raw.assign(raw)
+    try:
+        want = _pixels(raw.astype(np.float64))                       # [C, 4]
+        default = want.mean(axis=0)
+        x = _frames(5, 3, seed=2)
+        # -1 (a date not in the list) and 7 (no such row) get the default; so does None.
+        index = tf.constant([2, 0, -1, 1, 7])
+        out = m(x, calibration_index=index)["intrinsics"].numpy()    # [B, S, 4]
+        expect = np.stack([want[2], want[0], default, want[1], default])
+        np.testing.assert_allclose(out, np.repeat(expect[:, None], 2, axis=1), rtol=1e-5)
+        np.testing.assert_allclose(m(x)["intrinsics"].numpy(),
+                                   np.broadcast_to(default, out.shape), rtol=1e-5)
+        mo = m.motion(x[:, 0], x[:, 1], calibration_index=index)["intrinsics"].numpy()
+        np.testing.assert_allclose(mo, expect, rtol=1e-5)
+        # motion_net (what export runs) gives the default, at the input's size.
+        np.testing.assert_allclose(m.motion(x[:, 0], x[:, 1])["intrinsics"].numpy(),
+                                   np.broadcast_to(default, (5, 4)), rtol=1e-5)
+        per_date, k = m.learned_calibrations()
+        assert list(per_date) == list(DATES)
+        np.testing.assert_allclose(np.stack(list(per_date.values())), want, rtol=1e-5)
+        np.testing.assert_allclose(k, default, rtol=1e-5)
+    finally:
+        m.sequence_intrinsics.raw.assign(old)
+
+
+@pytest.mark.parametrize("arch", ["combined", "separate"])
+def test_gradients_reach_only_the_indexed_calibrations(per_sequence_models, arch):
+    m = per_sequence_models[arch]
+    x = _frames(3, 2, seed=8)
+    with tf.GradientTape() as tape:
+        out = m(x, training=True, calibration_index=tf.constant([0, 2, 0]))
+        loss = tf.reduce_sum(out["intrinsics"] * [1.0, -2.0, 0.5, 3.0])
+    raw = m.sequence_intrinsics.raw
+    grad = tape.gradient(loss, raw).numpy()
+    assert np.all(grad[[0, 2]] != 0) and np.all(grad[1] == 0)
+    # Sample 0 and 2 use row 0, so its gradient is twice row 2's.
+    np.testing.assert_allclose(grad[0], 2 * grad[2], rtol=1e-6)
+    groups = m.parameter_groups()
+    assert any(v is raw for v in groups["intrinsics"])
+    ids = [id(v) for vs in groups.values() for v in vs]
+    assert len(ids) == len(set(ids)) == len(m.trainable_variables)
+    _assert_every_variable_gets_a_gradient(m)      # no index: the default reaches every row
+
+
+def test_per_sequence_round_trips_its_config_checkpoint_and_plan(per_sequence_models, tmp_path):
+    m = per_sequence_models["combined"]
+    clone = STMonoDepth.from_config(m.get_config())
+    assert clone.cfg.calibration_dates == DATES and clone.cfg.intrinsics_head == "per_sequence"
+    clone.sequence_intrinsics.raw.assign(tf.zeros([len(DATES), 4]))
+    path = tf.train.Checkpoint(model=m).save(str(tmp_path / "ckpt"))
+    assert "model/sequence_intrinsics/raw/.ATTRIBUTES/VARIABLE_VALUE" in dict(
+        tf.train.list_variables(path))
+    tf.train.Checkpoint(model=clone).restore(path).assert_existing_objects_matched()
+    np.testing.assert_array_equal(clone.sequence_intrinsics.raw.numpy(),
+                                  m.sequence_intrinsics.raw.numpy())
+    # The plan has no intrinsics FC group (never run) and no layer for the 4 x C table.
+    plan = architecture_plan(per_sequence("combined"), H, W)
+    assert not [s for s in plan if s.part == "intrinsics"]
+    assert sum(s.params for s in plan) + 4 * len(DATES) == m.count_params()

@@ -4,7 +4,8 @@ from __future__ import annotations
 import keras
 import numpy as np
 
-from ..config import ARCHS, INTRINSICS_MODES, MOTION_FEATURES, ModelConfig, scaled_widths
+from ..config import (ARCHS, INTRINSICS_HEADS, INTRINSICS_MODES, MOTION_FEATURES, ModelConfig,
+                      scaled_widths)
 
 
 def validate(cfg: ModelConfig, height: int | None, width: int | None) -> None:
@@ -40,6 +41,7 @@ def validate(cfg: ModelConfig, height: int | None, width: int | None) -> None:
         raise ValueError("model.intrinsics=calibrated needs model.calibration = (fx/W, fy/H, "
                          "x0/W, y0/H) with positive focal lengths (the trainer sets it from the "
                          f"dataset's calibration), got {tuple(cfg.calibration)}")
+    validate_intrinsics_head(cfg)
     factor = 2 ** n
     for name, size in (("height", height), ("width", width)):
         if size is not None and (int(size) <= 0 or int(size) % factor != 0):
@@ -47,6 +49,26 @@ def validate(cfg: ModelConfig, height: int | None, width: int | None) -> None:
                 f"input {name} {size} is not divisible by 2**num_blocks = 2**{n} = {factor}: "
                 f"each of the {n} encoder blocks halves the resolution and the decoder's "
                 f"max-unpooling needs exact halves (try {max(factor, int(size) // factor * factor)})")
+
+
+def validate_intrinsics_head(cfg: ModelConfig) -> None:
+    """Raise ``ValueError`` for an unknown head, per_sequence with calibrated K, or a
+    per_sequence model without a calibration list (or with a repeated date)."""
+    if cfg.intrinsics_head not in INTRINSICS_HEADS:
+        raise ValueError(f"model.intrinsics_head must be one of {INTRINSICS_HEADS}, got "
+                         f"{cfg.intrinsics_head!r}")
+    if cfg.intrinsics_head != "per_sequence":
+        return
+    if cfg.intrinsics == "calibrated":
+        raise ValueError("model.intrinsics_head=per_sequence learns K; it cannot be combined "
+                         "with model.intrinsics=calibrated")
+    dates = tuple(cfg.calibration_dates)
+    if not dates:
+        raise ValueError("model.intrinsics_head=per_sequence needs model.calibration_dates, "
+                         "one per learned K (the trainer sets them from the training split's "
+                         "drive dates)")
+    if len(set(dates)) != len(dates):
+        raise ValueError(f"model.calibration_dates lists a date twice: {list(dates)}")
 
 
 def validate_motion(cfg: ModelConfig) -> None:

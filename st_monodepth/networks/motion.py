@@ -18,6 +18,14 @@ HEADS = ("translation", "rotation", "intrinsics")
 HEAD_SIZES = {"translation": 3, "rotation": 3, "intrinsics": 4}
 
 
+def fc_heads(cfg) -> tuple[str, ...]:
+    """The FC groups a ``ModelConfig`` runs: the intrinsics one only when it predicts K
+    (``intrinsics=learned`` with ``intrinsics_head=fc``); otherwise it is built, for the seeds,
+    but never called, so it has no weights."""
+    predicts_k = cfg.intrinsics == "learned" and cfg.intrinsics_head == "fc"
+    return HEADS if predicts_k else tuple(h for h in HEADS if h != "intrinsics")
+
+
 class PoseCNN(LayerGroup):
     """SfMLearner-style pose encoder of the ``separate`` architecture.
 
@@ -99,12 +107,80 @@ class PixelIntrinsics(keras.layers.Layer):
         return keras.KerasTensor((raw.shape[0], 4), dtype="float32")
 
     def call(self, raw, image):
-        shape = tf.shape(image)
-        size = tf.cast(tf.stack([shape[2], shape[1]]), tf.float32)       # (W, H)
-        raw = tf.cast(raw, tf.float32)
-        focal = tf.math.softplus(raw[:, :2]) * size
-        centre = (0.5 + raw[:, 2:]) * size
-        return tf.concat([focal, centre], axis=-1)
+        return raw_to_pixels(raw, image_size(image))
+
+
+def image_size(image) -> tf.Tensor:
+    """float32 ``[2]`` = (W, H) of an ``[M, H, W, C]`` image, static or known at run time."""
+    shape = tf.shape(image)
+    return tf.cast(tf.stack([shape[2], shape[1]]), tf.float32)
+
+
+def raw_to_pixels(raw, size) -> tf.Tensor:
+    """``raw [N, 4]`` -> ``(fx, fy, x0, y0)`` ``[N, 4]`` float32 in pixels of an image of
+    ``size`` = (W, H): the one parametrisation of every learned K (:class:`PixelIntrinsics`,
+    :class:`SequenceIntrinsics`)."""
+    raw = tf.cast(raw, tf.float32)
+    focal = tf.math.softplus(raw[:, :2]) * size
+    centre = (0.5 + raw[:, 2:]) * size
+    return tf.concat([focal, centre], axis=-1)
+
+
+@keras.saving.register_keras_serializable(package="st_monodepth")
+class SequenceIntrinsics(keras.layers.Layer):
+    """``model.intrinsics_head=per_sequence``: one learnable K per calibration (Fang et al.,
+    ICRA 2022) instead of the intrinsics FC group.
+
+    The weight ``raw`` ``[C, 4]`` holds (a, b, c, d) of each of the C calibrations, mapped to
+    pixels exactly as :class:`PixelIntrinsics` maps the FC group's output; every row starts at
+    ``initial_raw`` (the FC group's output bias), so both heads start from the same K.
+
+    ``call(features [N, D], image [M, H, W, C], calibration_index=None)`` -> ``[N, 4]``
+    float32 (fx, fy, x0, y0) in pixels of the image: row ``calibration_index[n]`` (int
+    ``[N]``) for each sample. An index outside ``[0, C)`` (the pipeline writes -1 for a date
+    not in the list) or no index at all gives the **default**, the mean of the C learned K
+    in pixels (the only one when C = 1). ``features`` only gives N; the K of a calibration
+    does not depend on the images.
+    """
+
+    def __init__(self, num_calibrations: int, initial_raw, **kwargs):
+        kwargs.setdefault("dtype", "float32")
+        super().__init__(**kwargs)
+        self.num_calibrations = int(num_calibrations)
+        if self.num_calibrations < 1:
+            raise ValueError(f"per-sequence intrinsics need at least one calibration, got "
+                             f"{num_calibrations}")
+        self.initial_raw = [float(v) for v in np.ravel(initial_raw)]
+        if len(self.initial_raw) != 4:
+            raise ValueError(f"initial_raw must hold (a, b, c, d), got {self.initial_raw}")
+        self.raw = self.add_weight(
+            shape=(self.num_calibrations, 4), name="raw", trainable=True,
+            initializer=keras.initializers.Constant(
+                np.tile(np.asarray(self.initial_raw, np.float32), (self.num_calibrations, 1))))
+        self.built = True
+
+    def table(self, size) -> tf.Tensor:
+        """``[C + 1, 4]`` pixels of an image of ``size`` = (W, H): the C calibrations' K, then
+        the default (their mean)."""
+        k = raw_to_pixels(self.raw, size)
+        return tf.concat([k, tf.reduce_mean(k, axis=0, keepdims=True)], axis=0)
+
+    def compute_output_spec(self, features, image, calibration_index=None):
+        return keras.KerasTensor((features.shape[0], 4), dtype="float32")
+
+    def call(self, features, image, calibration_index=None):
+        rows = self.table(image_size(image))
+        default = self.num_calibrations                     # the row of the mean
+        if calibration_index is None:
+            index = tf.fill([tf.shape(features)[0]], default)
+        else:
+            index = tf.cast(tf.reshape(calibration_index, [-1]), tf.int32)
+            index = tf.where((index >= 0) & (index < default), index, default)
+        return tf.gather(rows, index)
+
+    def get_config(self):
+        return {**super().get_config(), "num_calibrations": self.num_calibrations,
+                "initial_raw": list(self.initial_raw)}
 
 
 @keras.saving.register_keras_serializable(package="st_monodepth")
