@@ -15,7 +15,8 @@ from conftest import default_image, write_image
 from st_monodepth.config import DataConfig
 from st_monodepth.data import kitti as K
 from st_monodepth.data.kitti import RawDataset
-from st_monodepth.data.pipeline import (Shard, augment_sample, epoch_permutation, make_dataset,
+from st_monodepth.data.pipeline import (UNKNOWN_CALIBRATION, Shard, augment_sample,
+                                        calibration_indices, epoch_permutation, make_dataset,
                                         make_preprocessed_cache, resize_image)
 
 REPO = Path(__file__).resolve().parents[1]
@@ -262,6 +263,29 @@ def test_caches_give_identical_batches(two_drives, tmp_path):
     c = take(make_dataset(ds, aug, 7, seed=1), 1)[0]
     np.testing.assert_allclose(b["left"], c["left"], atol=1e-6)
     assert a["left"].shape == b["left"].shape
+
+
+def test_calibration_index_follows_the_drive_date(make_fake_raw_root):
+    """model.intrinsics_head=per_sequence: each sample's position in calibration_dates (its
+    split line's date), -1 for a date not listed; no such key without a list."""
+    other = "2011_09_30"
+    fake = make_fake_raw_root(drives={(DATE, DRIVE): 4, (other, f"{other}_drive_0016_sync"): 4})
+    ds = RawDataset(fake.root, fake.entries)                   # 2 + 2 samples, in split order
+    assert [s.entry.date for s in ds.samples] == [DATE, DATE, other, other]
+    np.testing.assert_array_equal(calibration_indices(ds, (other, DATE)), [1, 1, 0, 0])
+    np.testing.assert_array_equal(calibration_indices(ds, (other,)),
+                                  [UNKNOWN_CALIBRATION] * 2 + [0, 0])
+    batch = take(make_dataset(ds, cfg_(), 4, training=False, repeat=False,
+                              calibration_dates=(other, DATE)), 1)[0]
+    assert set(batch) == KEYS | {"calibration_index"}
+    assert batch["calibration_index"].dtype == np.int32
+    np.testing.assert_array_equal(batch["calibration_index"], [1, 1, 0, 0])
+    # Training order is shuffled; the index travels with its sample.
+    seen = take(make_dataset(ds, cfg_(), 4, training=True, return_index=True,
+                             calibration_dates=(other, DATE)), 3)
+    for b in seen:
+        np.testing.assert_array_equal(b["calibration_index"], np.where(b["index"] < 2, 1, 0))
+    assert set(take(make_dataset(ds, cfg_(), 4, training=False), 1)[0]) == KEYS
 
 
 def test_pipeline_errors(two_drives, make_fake_raw_root):

@@ -2,7 +2,8 @@
 
 A batch is a dict ``left``, ``right`` ``[B, F, H, W, 3]`` float32 in [0, 1] (frame 0 = t,
 then the sources in ``cfg.src_offsets`` order), ``intrinsics_gt`` ``[B, 4]`` (fx, fy, x0, y0
-in pixels of the working resolution) and ``baseline_m`` ``[B]``.
+in pixels of the working resolution) and ``baseline_m`` ``[B]``; with ``calibration_dates``
+also ``calibration_index`` ``[B]`` int32 (``model.intrinsics_head=per_sequence``).
 
 Decisions worth knowing:
 
@@ -43,6 +44,7 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -56,11 +58,15 @@ from st_monodepth.data.kitti import RawDataset, read_image
 log = logging.getLogger(__name__)
 
 __all__ = ["make_dataset", "make_preprocessed_cache", "epoch_permutation", "resize_image",
-           "augment_sample", "Shard", "WHOLE", "CACHE_FORMAT"]
+           "augment_sample", "calibration_indices", "Shard", "WHOLE", "CACHE_FORMAT",
+           "UNKNOWN_CALIBRATION"]
 
 CACHE_FORMAT = 1
 FLIP_PROB = 0.5          # monodepth's flip probability (independent of cfg.augment_prob)
 _MAX_EPOCHS = 2 ** 62    # "forever" for the epoch counter
+# calibration_index of a sample whose date is not in calibration_dates: the model gives it
+# its default K (any index outside the list does).
+UNKNOWN_CALIBRATION = -1
 
 
 def resize_image(img: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -296,10 +302,20 @@ class Shard:
 WHOLE = Shard(1, 0, 1)   # one input pipeline for the whole global batch
 
 
+def calibration_indices(dataset: RawDataset, calibration_dates: Sequence[str]) -> np.ndarray:
+    """int32 ``[N]``: each sample's position in ``calibration_dates`` (its drive date, the
+    first part of its split line; KITTI raw calibrates once per date), or
+    :data:`UNKNOWN_CALIBRATION` for a date not listed."""
+    index = {d: i for i, d in enumerate(calibration_dates)}
+    return np.array([index.get(s.entry.date, UNKNOWN_CALIBRATION) for s in dataset.samples],
+                    np.int32)
+
+
 def make_dataset(dataset: RawDataset, cfg: DataConfig, batch_size: int, training: bool = True,
                  seed: int = 0, repeat: bool = True, skip_batches: int = 0,
                  validate: bool | None = None, return_index: bool = False,
-                 shard: Shard = WHOLE) -> tf.data.Dataset:
+                 shard: Shard = WHOLE,
+                 calibration_dates: Sequence[str] = ()) -> tf.data.Dataset:
     """Batches of ``dataset`` in the design.md batch format (see the module docstring).
 
     ``training``: shuffle (per-epoch permutation) and augment; otherwise samples come in
@@ -312,6 +328,8 @@ def make_dataset(dataset: RawDataset, cfg: DataConfig, batch_size: int, training
     ``shard``: this worker's slice of every global batch of ``batch_size``, in batches of
     ``shard.replica_batch(batch_size)`` (only with ``training`` or ``repeat``, where every
     global batch is whole).
+    ``calibration_dates`` (``model.calibration_dates``; empty: no such key): add
+    ``calibration_index`` (:func:`calibration_indices`).
     ``cfg.num_parallel_calls <= 0`` means AUTOTUNE.
     """
     if batch_size < 1:
@@ -337,6 +355,8 @@ def make_dataset(dataset: RawDataset, cfg: DataConfig, batch_size: int, training
     image_ids = tf.constant(np.concatenate([left_ids, right_ids], axis=1))       # [N, 2F]
     intrinsics = tf.constant(np.stack([s.calib.intrinsics_at(w, h) for s in dataset.samples]))
     baselines = tf.constant(np.array([s.baseline_m for s in dataset.samples], np.float32))
+    calib_index = (tf.constant(calibration_indices(dataset, calibration_dates))
+                   if calibration_dates else None)
 
     if cfg.cache not in ("", "memory"):
         files = make_preprocessed_cache(dataset, cfg, cfg.cache)
@@ -366,6 +386,8 @@ def make_dataset(dataset: RawDataset, cfg: DataConfig, batch_size: int, training
         if training:
             left, right, k = _flip(u, cfg, left, right, k)
         out = {"left": left, "right": right, "intrinsics_gt": k, "baseline_m": baselines[idx]}
+        if calib_index is not None:
+            out["calibration_index"] = calib_index[idx]
         if return_index:
             out.update(index=idx, position=position)
         return out
