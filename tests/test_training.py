@@ -339,3 +339,86 @@ def test_intrinsics_running_mean_is_unbiased_from_the_first_step():
         np.testing.assert_allclose(holder.intrinsics_ema.numpy(), value, rtol=1e-6)
     training.Trainer._update_ema(holder, value + 100.0, 200)       # an EMA of weight 1/100 now
     np.testing.assert_allclose(holder.intrinsics_ema.numpy(), value + 1.0, rtol=1e-6)
+
+
+# -- model.intrinsics_head=per_sequence ---------------------------------------------------
+def _two_date_root(synthetic_root: Path, tmp_path: Path, dates: tuple[str, str]):
+    """The synthetic root's training drive under two drive dates (a link per date, so one
+    calibration file each): ``(raw root, split)``, the split listing every frame twice."""
+    src = synthetic_root / "raw"
+    (date0,) = [d.name for d in src.iterdir() if d.is_dir()]
+    root = tmp_path / "raw"
+    root.mkdir()
+    lines = (synthetic_root / "splits" / "train_files.txt").read_text().splitlines()
+    assert lines and all(line.startswith(date0 + "/") for line in lines)
+    for date in dates:
+        (root / date).symlink_to(src / date0, target_is_directory=True)
+    split = tmp_path / "train_two_dates.txt"
+    split.write_text("".join(date + line[len(date0):] + "\n" for date in dates for line in lines))
+    return root, split
+
+
+def test_calibration_dates_come_from_the_training_split():
+    cfg = tiny_config("model.intrinsics_head=per_sequence")
+    got = training.with_calibration_dates(cfg, ["2011_09_30", "2011_09_26", "2011_09_30"])
+    assert got.model.calibration_dates == ("2011_09_26", "2011_09_30")        # sorted, once
+    assert cfg.model.calibration_dates == ()                                   # not changed
+    assert training.batch_calibration_dates(got) == ("2011_09_26", "2011_09_30")
+    # A given list is kept if it covers the training dates, refused (naming them) if not.
+    assert training.with_calibration_dates(got, ["2011_09_26"]) is got
+    with pytest.raises(ValueError, match=r"lacks the training date\(s\) \['2011_10_03'\]"):
+        training.with_calibration_dates(got, ["2011_10_03", "2011_09_26"])
+    # The FC head has no list and its batches no calibration_index.
+    fc = tiny_config()
+    assert training.with_calibration_dates(fc, ["2011_09_26"]) is fc
+    assert training.batch_calibration_dates(fc) == ()
+
+
+def test_intrinsics_group_options_apply_to_the_per_sequence_table():
+    """lr multiplier, start step and beta_1 of the intrinsics group reach its variable."""
+    cfg = tiny_config("model.intrinsics_head=per_sequence", "model.calibration_dates=['a', 'b']")
+    assert cfg.train.lr_start_steps == {"intrinsics": 600}                    # cpu preset
+    model = build_model(cfg.model, cfg.data.height, cfg.data.width)
+    raw = model.sequence_intrinsics.raw
+    (opt, _), = [(o, vs) for o, vs in training.make_optimizers(model, cfg.train)
+                 if any(v is raw for v in vs)]
+    assert opt.beta_1 == cfg.train.group_beta_1["intrinsics"] == 0.99
+    base = training.LearningRate.from_train_config(cfg.train)
+    for step, want in ((599, 0.0), (600, 30 * float(base(600)))):
+        opt.iterations.assign(step)
+        assert float(opt.learning_rate) == pytest.approx(want, rel=1e-6, abs=0.0), step
+
+
+def test_per_sequence_run_learns_one_k_per_date(synthetic_root, tmp_path):
+    """train_on_kitti_root with per_sequence: batches carry calibration_index, each date's K
+    moves from the seeded initial draw, a listed date without samples keeps it, and the
+    run folder's config holds the date list."""
+    dates = ("2021_09_27", "2021_09_28")
+    root, split = _two_date_root(synthetic_root, tmp_path, dates)
+    listed = dates + ("1999_01_01",)                  # no sample: its K gets no gradient
+    cfg = tiny_config("model.intrinsics_head=per_sequence", "train.lr_start_steps={}",
+                      "train.steps=3", "train.jit_compile=false", "train.checkpoint_every=0",
+                      f"model.calibration_dates={list(listed)}")
+    initial = build_model(cfg.model, cfg.data.height, cfg.data.width,
+                          seed=cfg.train.seed).learned_calibrations()[0]
+    result = training.train_on_kitti_root(cfg, root, split, tmp_path / "run", progress=False)
+    assert result.stopped == "completed"
+    assert list(result.calibrations) == list(listed) + ["default"]
+    for date in dates:
+        assert np.all(np.abs(np.subtract(result.calibrations[date], initial[date])) > 1e-3), date
+    np.testing.assert_allclose(result.calibrations["1999_01_01"], initial["1999_01_01"],
+                               rtol=1e-6)
+    np.testing.assert_allclose(result.calibrations["default"],
+                               np.mean([result.calibrations[d] for d in listed], axis=0),
+                               rtol=1e-5)
+    saved = Config.load(tmp_path / "run" / "config.yaml")
+    assert saved.model.calibration_dates == listed
+    model, _, intr = training.load_trained_model(tmp_path / "run")
+    np.testing.assert_allclose(intr, result.calibrations["default"], rtol=1e-6)
+    # Training without the key is refused rather than training every row alike.
+    ds = kitti.RawDataset(root, kitti.read_split(split), cfg.data.src_offsets)
+    batch = next(iter(pipeline.make_dataset(ds, cfg.data, 2, training=False)))
+    step = training.TrainStep(model, training.make_optimizers(model, cfg.train), saved,
+                              tf.distribute.get_strategy())
+    with pytest.raises(ValueError, match="calibration_index"):
+        step(batch, 1.0)

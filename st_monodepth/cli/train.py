@@ -53,6 +53,8 @@ def main(argv=None):
     print(f"{result.stopped} at step {result.step} in {result.seconds:.0f} s; learned intrinsics "
           f"fx={fx:.2f} fy={fy:.2f} x0={x0:.2f} y0={y0:.2f} px at "
           f"{cfg.data.width}x{cfg.data.height}; run: {result.run_dir}")
+    for date, (fx, fy, x0, y0) in (result.calibrations or {}).items():
+        print(f"  per-sequence K {date}: fx={fx:.2f} fy={fy:.2f} x0={x0:.2f} y0={y0:.2f} px")
     if result.observability:
         from st_monodepth.observability import summary_lines
         print("\n".join(summary_lines(result.observability)))

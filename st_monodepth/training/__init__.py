@@ -23,11 +23,13 @@ from __future__ import annotations
 from ..rundir import append_jsonl, read_jsonl
 from ..runtime import make_strategy, set_precision
 from .optimizers import LearningRate, make_optimizers
-from .runs import load_trained_model, train_on_kitti_root, with_calibration
+from .runs import (batch_calibration_dates, load_trained_model, train_on_kitti_root,
+                   with_calibration, with_calibration_dates)
 from .step import TrainStep, make_eval_step, temporal_weight_at
 from .trainer import NonFiniteLossError, Progress, Trainer, TrainResult
 
 __all__ = ["LearningRate", "make_optimizers", "TrainStep", "make_eval_step",
            "temporal_weight_at", "NonFiniteLossError", "Progress", "Trainer", "TrainResult",
-           "load_trained_model", "train_on_kitti_root", "with_calibration", "make_strategy",
+           "load_trained_model", "train_on_kitti_root", "with_calibration",
+           "with_calibration_dates", "batch_calibration_dates", "make_strategy",
            "set_precision", "read_jsonl", "append_jsonl"]

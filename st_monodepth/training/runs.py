@@ -4,7 +4,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from typing import Callable
+from typing import Callable, Iterable
 
 import numpy as np
 import tensorflow as tf
@@ -19,8 +19,11 @@ from .trainer import Trainer, TrainResult, _warn
 def load_trained_model(run_dir: str | os.PathLike, checkpoint: str | None = None):
     """Rebuild a run's model from ``RUN/config.yaml`` and restore its latest checkpoint.
 
-    Returns ``(model, cfg, intrinsics_mean)``; intrinsics_mean is the running mean of the
-    predicted (fx, fy, x0, y0) at the working resolution.
+    Returns ``(model, cfg, intrinsics)``: the learned camera (fx, fy, x0, y0) at the working
+    resolution, what export stores for metric depth. That is the running mean of the
+    predicted intrinsics, except for ``intrinsics_head=per_sequence``, whose learned values
+    are exact: there it is their default, the K a date not in training gets
+    (``model.learned_calibrations()``).
     """
     from ..model import build_model
     run = RunDir(run_dir)
@@ -33,7 +36,8 @@ def load_trained_model(run_dir: str | os.PathLike, checkpoint: str | None = None
         ckpt.restore(checkpoint).expect_partial()
     elif restore_newest_good(ckpt, run.checkpoints, partial=True, report=_warn) is None:
         raise FileNotFoundError(f"no checkpoint in {run.checkpoints}")
-    return model, cfg, intrinsics_ema.numpy()
+    learned = model.learned_calibrations()
+    return model, cfg, intrinsics_ema.numpy() if learned is None else learned[1]
 
 
 def with_calibration(cfg: Config, intrinsics_px) -> Config:
@@ -50,6 +54,31 @@ def with_calibration(cfg: Config, intrinsics_px) -> Config:
     fx, fy, x0, y0 = (float(v) for v in intrinsics_px)
     model = dataclasses.replace(m, calibration=(fx / w, fy / h, x0 / w, y0 / h))
     return dataclasses.replace(cfg, model=model)
+
+
+def with_calibration_dates(cfg: Config, sample_dates: Iterable[str]) -> Config:
+    """``cfg`` with ``model.calibration_dates`` = the sorted distinct drive dates of the
+    training samples when ``model.intrinsics_head=per_sequence`` and none are set (sorted, so
+    a resumed run maps every date to the same learned K). A given list must hold every
+    training date (``ValueError`` naming the missing ones). Returns a new config."""
+    m = cfg.model
+    if m.intrinsics_head != "per_sequence":
+        return cfg
+    dates = sorted(set(sample_dates))
+    if m.calibration_dates:
+        missing = [d for d in dates if d not in m.calibration_dates]
+        if missing:
+            raise ValueError(f"model.calibration_dates {list(m.calibration_dates)} lacks the "
+                             f"training date(s) {missing}: their samples would train the "
+                             "default K; leave the list empty to take the training dates")
+        return cfg
+    return dataclasses.replace(cfg, model=dataclasses.replace(m, calibration_dates=tuple(dates)))
+
+
+def batch_calibration_dates(cfg: Config) -> tuple[str, ...]:
+    """What ``pipeline.make_dataset(calibration_dates=...)`` needs for ``cfg``'s model: the
+    calibration list for per_sequence (batches then carry ``calibration_index``), else ()."""
+    return tuple(cfg.model.calibration_dates) if cfg.model.intrinsics_head == "per_sequence" else ()
 
 
 def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | os.PathLike,
@@ -78,15 +107,17 @@ def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | 
     calibration = np.mean([s.calib.intrinsics_at(cfg.data.width, cfg.data.height)
                            for s in train_set.samples], axis=0)
     cfg = with_calibration(cfg, calibration)
+    cfg = with_calibration_dates(cfg, (s.entry.date for s in train_set.samples))
+    dates = batch_calibration_dates(cfg)
 
     def train_data(skip_batches: int, shard: pipeline.Shard = pipeline.WHOLE):
         return pipeline.make_dataset(train_set, cfg.data, cfg.train.batch_size, training=True,
                                      seed=cfg.train.seed, repeat=True, skip_batches=skip_batches,
-                                     shard=shard)
+                                     shard=shard, calibration_dates=dates)
 
     def val_data():
         return pipeline.make_dataset(val_set, cfg.data, cfg.train.batch_size, training=False,
-                                     seed=0, repeat=False)
+                                     seed=0, repeat=False, calibration_dates=dates)
 
     trainer = Trainer(cfg, run_dir, train_data, val_data if val_set else None, strategy=strategy)
     info = {"data_root": str(data_root), "split": str(split), "val_split": str(val_split or ""),

@@ -77,9 +77,15 @@ class TrainStep:
     def _replica_compute(self, batch, temporal_weight):
         ctx = tf.distribute.get_replica_context()
         n = tf.cast(ctx.num_replicas_in_sync, tf.float32)
+        if self.cfg.model.intrinsics_head == "per_sequence" and "calibration_index" not in batch:
+            # Without it every sample would train the default K, i.e. all entries alike.
+            raise ValueError("model.intrinsics_head=per_sequence trains on batches with a "
+                             "calibration_index: build them with pipeline.make_dataset("
+                             "calibration_dates=training.batch_calibration_dates(cfg))")
         with tf.GradientTape() as tape:
             outputs = self.model(batch["left"], training=True,
-                                 src_offsets=self.cfg.data.src_offsets)
+                                 src_offsets=self.cfg.data.src_offsets,
+                                 calibration_index=batch.get("calibration_index"))
             loss, terms = losses_lib.total_loss(batch, outputs, self.cfg.loss, temporal_weight)
             scaled = loss / n
         grads = tape.gradient(scaled, self.variables)
@@ -152,7 +158,8 @@ def make_eval_step(model, cfg: Config):
     """Loss terms and mean predicted intrinsics on a batch, in inference mode."""
     @tf.function(jit_compile=False, reduce_retracing=True)
     def step(batch):
-        outputs = model(batch["left"], training=False, src_offsets=cfg.data.src_offsets)
+        outputs = model(batch["left"], training=False, src_offsets=cfg.data.src_offsets,
+                        calibration_index=batch.get("calibration_index"))
         _, terms = losses_lib.total_loss(batch, outputs, cfg.loss, 1.0)
         intr = tf.reduce_mean(tf.cast(outputs["intrinsics"], tf.float32), axis=[0, 1])
         return {k: tf.cast(v, tf.float32) for k, v in terms.items()}, intr

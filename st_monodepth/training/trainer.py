@@ -93,6 +93,9 @@ class TrainResult:
     seconds: float
     # RUN/observability.json's content: the intrinsics verdict (observability.py).
     observability: dict | None = None
+    # intrinsics_head=per_sequence: the learned K by drive date and "default" (what a date
+    # not in training gets), pixels at the working resolution; None for the other heads.
+    calibrations: dict[str, list[float]] | None = None
 
 
 class Trainer:
@@ -288,7 +291,15 @@ class Trainer:
             for s, h in old_handlers.items():
                 signal.signal(s, h)
         return TrainResult(self.run_dir, step, stopped, self.intrinsics_ema.numpy().tolist(),
-                           time.perf_counter() - t0, report)
+                           time.perf_counter() - t0, report, self.learned_calibrations())
+
+    def learned_calibrations(self) -> dict[str, list[float]] | None:
+        """:attr:`TrainResult.calibrations` of the model as it is now."""
+        learned = self.model.learned_calibrations()
+        if learned is None:
+            return None
+        per_date, default = learned
+        return {**{d: k.tolist() for d, k in per_date.items()}, "default": default.tolist()}
 
     def _skip_or_stop_nonfinite(self, step: int, terms, log_file) -> None:
         """Step ``step + 1`` had a non-finite loss or gradient and applied no update: log it
