@@ -15,9 +15,17 @@ The exported directory loads with plain ``tf.saved_model.load`` (no project impo
   pixels **of the input size**.
 * Constants: ``baseline_m``, ``train_height``, ``train_width``, ``intrinsics_train``
   (fx, fy, x0, y0 at the training resolution), ``intrinsics_mode`` (``learned`` or
-  ``calibrated``) and ``observability_json``: the training run's ``observability.json``
-  (whether its footage determined each intrinsic, :mod:`st_monodepth.observability`), e.g.
+  ``calibrated``), ``intrinsics_head`` (``fc`` or ``per_sequence``) and
+  ``observability_json``: the training run's ``observability.json`` (whether its footage
+  determined each intrinsic, :mod:`st_monodepth.observability`), e.g.
   ``json.loads(tf.saved_model.load(d).observability_json.numpy())``.
+* ``intrinsics_head=per_sequence`` (one learned K per drive date): also
+  ``calibration_dates`` (string ``[C]``) and ``intrinsics_per_calibration`` (``[C, 4]``, pixels
+  of the training size, row i for date i), and ``st_monodepth.json`` lists them by date
+  (``intrinsics_per_calibration``). ``intrinsics_train`` is then the model's default K, the
+  mean of the C learned ones, which is also what ``motion`` returns and ``depth`` uses
+  (they take no date); for a known date read its K from the table
+  (``predictors.intrinsics_for_date``).
 
 uint8 and float32 inputs are separate concrete functions of the same ``tf.function``; the
 serving signatures are ``depth``, ``depth_uint8``, ``motion`` and ``motion_uint8``.
@@ -43,6 +51,9 @@ from .observability import unknown_observability
 from .rundir import RunDir, staged_dir
 
 POSE_CONVENTION = "T_t_prime_to_t maps points from camera t' to camera t (metres)"
+# The metadata's word on a per_sequence export's default K (docs/architecture.md).
+PER_CALIBRATION_DEFAULT = ("intrinsics_train: the mean of intrinsics_per_calibration, what a "
+                           "date not listed gets and what depth and motion use")
 
 
 class ExportError(STError, RuntimeError):
@@ -81,6 +92,18 @@ class DepthMotionModule(tf.Module):
                                               else unknown_observability(mode))
         self._intrinsics_mode = mode
         self.intrinsics_mode = tf.Variable(mode, trainable=False, name="intrinsics_mode")
+        self._intrinsics_head = getattr(getattr(model, "cfg", None), "intrinsics_head", "fc")
+        self.intrinsics_head = tf.Variable(self._intrinsics_head, trainable=False,
+                                           name="intrinsics_head")
+        per_calibration = _per_calibration(model, intrinsics_train)
+        # JSON text for the reason the observability is (tf.Module wraps a dict attribute).
+        self._per_calibration_text = json.dumps(per_calibration)
+        if per_calibration is not None:
+            self.calibration_dates = tf.Variable(list(per_calibration), trainable=False,
+                                                 name="calibration_dates")
+            self.intrinsics_per_calibration = tf.Variable(
+                np.asarray(list(per_calibration.values()), np.float32), trainable=False,
+                name="intrinsics_per_calibration")
         self.observability_json = tf.Variable(self._observability_text, trainable=False,
                                               name="observability_json")
         # Constants for the fixed-size graphs: LiteRT keeps tf.Variables as resource variables
@@ -174,13 +197,37 @@ class DepthMotionModule(tf.Module):
                                      input_signature=specs, autograph=False), specs)
         return out
 
+    def _per_calibration_metadata(self) -> dict:
+        per_calibration = json.loads(self._per_calibration_text)
+        if per_calibration is None:
+            return {}
+        return {"intrinsics_per_calibration": per_calibration,
+                "intrinsics_default": PER_CALIBRATION_DEFAULT}
+
     def metadata(self) -> dict:
         """The constants every export carries (JSON-serialisable)."""
         return {"baseline_m": self._baseline, "intrinsics_train": list(self._intrinsics),
                 "train_height": self._hw[0], "train_width": self._hw[1],
                 "pose_convention": POSE_CONVENTION,
                 "intrinsics_mode": self._intrinsics_mode,
+                "intrinsics_head": self._intrinsics_head,
+                **self._per_calibration_metadata(),
                 "observability": json.loads(self._observability_text)}
+
+
+def _per_calibration(model, intrinsics_train) -> dict[str, list[float]] | None:
+    """A per_sequence model's learned K by date (pixels of the training size), after checking
+    that ``intrinsics_train`` is its default K (else depth and motion would disagree); None
+    for the other heads."""
+    learned = getattr(model, "learned_calibrations", lambda: None)()
+    if learned is None:
+        return None
+    per_date, default = learned
+    if not np.allclose(np.asarray(intrinsics_train, np.float64), default, rtol=1e-5):
+        raise ExportError(f"intrinsics_train {list(np.asarray(intrinsics_train))} is not this "
+                          f"per_sequence model's default K {default.tolist()} (the mean of its "
+                          "learned per-date K, what training.load_trained_model returns)")
+    return {date: [float(v) for v in k] for date, k in per_date.items()}
 
 
 def export_saved_model(model, out_dir: str | os.PathLike, baseline_m: float, intrinsics_train,

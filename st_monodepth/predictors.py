@@ -43,6 +43,15 @@ def scale_intrinsics(k: np.ndarray, sx: float, sy: float) -> np.ndarray:
     return np.array([fx * sx, fy * sy, (x0 + 0.5) * sx - 0.5, (y0 + 0.5) * sy - 0.5])
 
 
+def intrinsics_for_date(meta: dict, date: str | None) -> np.ndarray:
+    """An export's learned K (fx, fy, x0, y0, pixels of the training size) for footage of a
+    drive date: the date's own K for a per_sequence export that learned one, otherwise
+    ``intrinsics_train`` (a per_sequence export's default, the mean of its learned K; the
+    one K of any other export)."""
+    per_date = meta.get("intrinsics_per_calibration") or {}
+    return np.asarray(per_date.get(date, meta["intrinsics_train"]), np.float64)
+
+
 def _resize(img: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     if img.shape[:2] == tuple(hw):
         return img
@@ -88,11 +97,12 @@ class Predictor(abc.ABC):
         """Two frames of one size -> ``T_t_prime_to_t`` ``[4, 4]`` (m), ``rotation`` (rad),
         ``translation`` (m) ``[3]`` and ``intrinsics`` ``[4]`` in pixels of the input size."""
 
-    def intrinsics_at(self, height: int, width: int) -> np.ndarray:
-        """The learned intrinsics (the training run's mean) in pixels of an ``height x width``
-        image."""
+    def intrinsics_at(self, height: int, width: int, date: str | None = None) -> np.ndarray:
+        """The learned intrinsics (the training run's mean; with ``date``, that drive date's
+        K if the export learned one per date: :func:`intrinsics_for_date`) in pixels of an
+        ``height x width`` image."""
         th, tw = self.train_hw
-        return scale_intrinsics(self.meta["intrinsics_train"], width / tw, height / th)
+        return scale_intrinsics(intrinsics_for_date(self.meta, date), width / tw, height / th)
 
 
 class SavedModelPredictor(Predictor):

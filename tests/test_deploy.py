@@ -383,3 +383,24 @@ def test_readme_litert_example_runs_with_only_litert_and_numpy(exports, tmp_path
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
                        cwd=tmp_path)
     assert r.returncode == 0 and "OK" in r.stdout, r.stderr[-3000:]
+
+
+@pytest.mark.parametrize("fmt", ["onnx", "litert"])
+def test_per_sequence_exports_carry_the_per_date_table(fmt, tmp_path):
+    """The fixed-size formats of a per_sequence model: the learned K by date in their
+    metadata (ONNX metadata_props are JSON-encoded one by one), the default from motion."""
+    cfg = tiny_config("model.intrinsics_head=per_sequence",
+                      "model.calibration_dates=['2011_09_26', '2011_09_30']")
+    h, w = cfg.data.height, cfg.data.width
+    set_precision(cfg.train.precision)
+    model = build_model(cfg.model, h, w, seed=cfg.train.seed)
+    model.sequence_intrinsics.raw.assign([[0.45, 1.05, 0.02, -0.03], [0.6, 1.3, -0.04, 0.05]])
+    per_date, default = model.learned_calibrations()
+    out = export.export_model(model, tmp_path / fmt, BASELINE, default, h, w, fmt=fmt)
+    pred = predictors.open_model(out)
+    assert pred.meta["intrinsics_head"] == "per_sequence"
+    for date, k in per_date.items():
+        np.testing.assert_allclose(pred.meta["intrinsics_per_calibration"][date], k, rtol=1e-6)
+        np.testing.assert_allclose(pred.intrinsics_at(h, w, date), k, rtol=1e-6)
+    frame = _frames((h, w), 1)[0]
+    np.testing.assert_allclose(pred.motion(frame, frame)["intrinsics"], default, rtol=1e-4)

@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from st_monodepth import export, inference, training
+from st_monodepth import export, inference, predictors, training
 from st_monodepth.data import kitti, pipeline
+from st_monodepth.evaluation import protocols
+from st_monodepth.model import build_model
 
 from test_training import tiny_config
 
@@ -181,6 +183,7 @@ def test_savedmodel_carries_the_runs_observability_verdict(trained_run, exported
     assert got["mode"] == "learned" and got["obs"] == report
     meta = json.loads((exported / "st_monodepth.json").read_text())
     assert meta["observability"] == report and meta["intrinsics_mode"] == "learned"
+    assert meta["intrinsics_head"] == "fc" and "intrinsics_per_calibration" not in meta
 
 
 def test_export_of_a_run_without_observability_says_it_is_unknown(trained_run, tmp_path):
@@ -192,3 +195,90 @@ def test_export_of_a_run_without_observability_says_it_is_unknown(trained_run, t
     meta = json.loads((out / "st_monodepth.json").read_text())
     assert meta["observability"]["parameters"] == {}
     assert "unknown" in meta["observability"]["warning"]
+
+
+# -- model.intrinsics_head=per_sequence ---------------------------------------------------
+PER_SEQUENCE_RAW = np.array([[0.45, 1.05, 0.02, -0.03],      # 2011_09_26
+                             [0.60, 1.30, -0.04, 0.05]],     # the synthetic data's date
+                            np.float32)
+
+
+@pytest.fixture(scope="module")
+def per_sequence_run(synthetic_root, tmp_path_factory):
+    """A per_sequence run folder as the trainer leaves it, with two distinct learned K (set,
+    not trained: export only has to carry them) and a running mean that is neither."""
+    (date,) = [d.name for d in (synthetic_root / "raw").iterdir() if d.is_dir()]
+    cfg = tiny_config("model.intrinsics_head=per_sequence",
+                      f"model.calibration_dates=['2011_09_26', '{date}']")
+    run = tmp_path_factory.mktemp("per_sequence_run")
+    cfg.save(run / "config.yaml")
+    (run / "data_info.json").write_text(json.dumps({"baseline_m": 0.54}))
+    training.set_precision(cfg.train.precision)
+    model = build_model(cfg.model, cfg.data.height, cfg.data.width, seed=cfg.train.seed)
+    model.sequence_intrinsics.raw.assign(PER_SEQUENCE_RAW)
+    ema = tf.Variable([1.0, 2.0, 3.0, 4.0], name="intrinsics_ema")
+    tf.train.Checkpoint(model=model, intrinsics_ema=ema).save(str(run / "checkpoints" / "ckpt"))
+    return run
+
+
+def test_per_sequence_export_carries_the_learned_k_per_date(synthetic_root, per_sequence_run,
+                                                            tmp_path):
+    model, cfg, default = training.load_trained_model(per_sequence_run)
+    per_date, k = model.learned_calibrations()
+    dates = cfg.model.calibration_dates
+    h, w = cfg.data.height, cfg.data.width
+    want = {d: [float(v) for v in per_date[d]] for d in dates}
+    assert not np.allclose(want[dates[0]], want[dates[1]])
+    np.testing.assert_allclose(default, np.mean(list(want.values()), axis=0), rtol=1e-6)
+    out = export.export_run(per_sequence_run, tmp_path / "model")
+
+    meta = json.loads((out / "st_monodepth.json").read_text())
+    assert meta["intrinsics_head"] == "per_sequence"
+    assert list(meta["intrinsics_per_calibration"]) == list(dates)
+    for d in dates:
+        np.testing.assert_allclose(meta["intrinsics_per_calibration"][d], want[d], rtol=1e-6)
+    np.testing.assert_allclose(meta["intrinsics_train"], k, rtol=1e-6)    # not the EMA
+    assert meta["intrinsics_default"] == export.PER_CALIBRATION_DEFAULT
+
+    loaded = tf.saved_model.load(str(out))
+    assert loaded.intrinsics_head.numpy().decode() == "per_sequence"
+    assert [d.decode() for d in loaded.calibration_dates.numpy()] == list(dates)
+    np.testing.assert_allclose(loaded.intrinsics_per_calibration.numpy(),
+                               [want[d] for d in dates], rtol=1e-6)
+    frame = _frames(synthetic_root, 1)[0]
+    assert frame.shape[:2] == (h, w)
+    mo = loaded.motion(tf.constant(frame[None]), tf.constant(frame[None]))
+    np.testing.assert_allclose(mo["intrinsics"].numpy()[0], k, rtol=1e-5)   # no date: default
+    depth_default = loaded.depth(tf.constant(frame[None]))
+    np.testing.assert_allclose(depth_default["depth"].numpy()
+                               * depth_default["disparity"].numpy(), 0.54 * k[0], rtol=1e-4)
+
+    # A predictor looks a known date up; any other date gets the default.
+    pred = predictors.open_model(out)
+    for d in dates:
+        np.testing.assert_allclose(pred.intrinsics_at(h, w, d), want[d], rtol=1e-6)
+        np.testing.assert_allclose(pred.intrinsics_at(2 * h, 2 * w, d)[:2],
+                                   2 * np.asarray(want[d][:2]), rtol=1e-6)
+    np.testing.assert_allclose(pred.intrinsics_at(h, w, "2000_01_01"), k, rtol=1e-6)
+    np.testing.assert_allclose(pred.intrinsics_at(h, w), k, rtol=1e-6)
+
+    # Table III on the synthetic date's test drive reports that date's K, not the default.
+    module, run_meta = export.load_predictor(model=out)
+    entries = kitti.read_split(synthetic_root / "splits" / "test_files.txt")
+    report = protocols.evaluate_intrinsics(module, run_meta, synthetic_root / "raw", entries,
+                                           max_pairs=2)
+    learned = [report[n]["learned"] for n in ("fx", "fy", "x0", "y0")]
+    np.testing.assert_allclose(learned, want[dates[1]], rtol=1e-5)
+    # Metric depth of a known date uses that date's fx.
+    depth = protocols.predict_depth(module, run_meta, frame, date=dates[1])
+    np.testing.assert_allclose(depth, depth_default["depth"].numpy()[0] * want[dates[1]][0]
+                               / k[0], rtol=1e-5)
+
+
+def test_per_sequence_export_refuses_a_camera_other_than_its_default(per_sequence_run,
+                                                                     tmp_path):
+    model, cfg, default = training.load_trained_model(per_sequence_run)
+    with pytest.raises(export.ExportError, match="is not this per_sequence model's default K"):
+        export.export_model(model, tmp_path / "m", 0.54, np.asarray(default) * 1.1,
+                            cfg.data.height, cfg.data.width)
+    assert not (tmp_path / "m").exists()

@@ -15,6 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from ..data import kitti
+from ..predictors import intrinsics_for_date
 from .depth import evaluate_depth_set, post_process_disparity, train_mean_baseline
 from .intrinsics import intrinsics_report
 from .trajectory import chain_relative_poses, trajectory_metrics, write_kitti_poses
@@ -30,15 +31,21 @@ def _image(root, entry: kitti.SplitEntry) -> np.ndarray:
                                              entry.frame))
 
 
-def predict_depth(predictor, meta: dict, image: np.ndarray, post_process: bool = False) -> np.ndarray:
+def predict_depth(predictor, meta: dict, image: np.ndarray, post_process: bool = False,
+                  date: str | None = None) -> np.ndarray:
     """Metric depth ``[H, W]`` (metres) of one RGB uint8 image at its own size.
 
     ``post_process`` averages with the prediction on the mirrored image using monodepth's
-    edge ramp; the disparity, not the depth, is averaged.
+    edge ramp; the disparity, not the depth, is averaged. ``date`` (the image's drive date)
+    matters for a per_sequence export only: its depth uses the default fx, so it is rescaled
+    to that date's learned fx (depth = B fx / d).
     """
     import tensorflow as tf
     out = predictor.depth(tf.constant(image[None]))
     depth = out["depth"].numpy()[0]
+    if "intrinsics_per_calibration" in meta:
+        fx_ratio = intrinsics_for_date(meta, date)[0] / float(meta["intrinsics_train"][0])
+        depth = depth * np.float32(fx_ratio)
     if not post_process:
         return depth
     disp = out["disparity"].numpy()[0]
@@ -57,7 +64,7 @@ def evaluate_depth(predictor, meta: dict, root, entries: Sequence[kitti.SplitEnt
     gts, preds = [], []
     for e in entries:
         gts.append(kitti.gt_depth(root, e, corrected=corrected_gt))
-        preds.append(predict_depth(predictor, meta, _image(root, e), post_process))
+        preds.append(predict_depth(predictor, meta, _image(root, e), post_process, e.date))
     result = score_depth(gts, preds, median_scaling, corrected_gt, post_process, min_depth, max_depth)
     if keep_predictions:
         result["_predictions"], result["_gts"] = preds, gts
@@ -145,7 +152,9 @@ def evaluate_intrinsics(predictor, meta: dict, root, entries: Sequence[kitti.Spl
                         gt_rotations: np.ndarray | None = None, max_pairs: int | None = None) -> dict:
     """Table III: learned intrinsics (mean over (t, t-1) pairs, pixels of the training
     resolution) against the calibration scaled to that resolution, with the observability
-    bound of eq. 9.
+    bound of eq. 9. A per_sequence export's K of a pair is its drive date's learned K
+    (``predictors.intrinsics_for_date``: the default for a date it did not learn), not the
+    default its ``motion`` returns.
 
     The bound uses the GT rotations of the pairs when given (synthetic data writes them);
     otherwise the predicted rotations stand in, and the report says so.
@@ -155,6 +164,7 @@ def evaluate_intrinsics(predictor, meta: dict, root, entries: Sequence[kitti.Spl
         raise ValueError("no (t, t-1) pairs in the split")
     samples = ds.samples[:max_pairs] if max_pairs else ds.samples
     tw, th = int(meta["train_width"]), int(meta["train_height"])
+    per_date = "intrinsics_per_calibration" in meta
     learned, rots, gts = [], [], []
     import tensorflow as tf
     for s in samples:
@@ -162,7 +172,7 @@ def evaluate_intrinsics(predictor, meta: dict, root, entries: Sequence[kitti.Spl
         m = predictor.motion(tf.constant(cur[None]), tf.constant(prev[None]))
         h, w = cur.shape[:2]
         k = m["intrinsics"].numpy()[0] * np.array([tw / w, th / h, tw / w, th / h])
-        learned.append(k)
+        learned.append(intrinsics_for_date(meta, s.entry.date) if per_date else k)
         rots.append(m["rotation"].numpy()[0])
         gts.append(s.calib.intrinsics_at(tw, th))
     gt = np.mean(gts, axis=0)
