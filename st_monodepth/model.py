@@ -24,6 +24,11 @@ The functional models, all wired on the same layers (so they share every weight)
   (``[pair_features [N, 2D], image] -> motion dict``; ``image`` only gives the size the
   intrinsics are in pixels of).
 
+The intrinsics come from the intrinsics FC group (``model.intrinsics_head: fc``, the paper),
+from the calibration (``model.intrinsics: calibrated``) or from one learned K per drive date
+(``intrinsics_head: per_sequence``; ``call`` / ``motion`` take the samples'
+``calibration_index``, docs/architecture.md).
+
 ``STMonoDepth`` keeps the subclassed model's contract: the ``[B, F, H, W, 3]`` call with the
 temporal-order inversion, ``depth`` / ``motion`` for export, ``parameter_groups``, the config
 round trip, and the checkpoint keys (the layers hang off the same attributes as before, see

@@ -1,4 +1,5 @@
-"""The motion side: the separate arch's pose CNN, the three FC groups, pixel intrinsics.
+"""The motion side: the separate arch's pose CNN, the three FC groups, pixel intrinsics, and
+the K that can replace the intrinsics group (calibrated, or learned per sequence).
 
 * ``combined``: the FC groups read the codes of the target t and a source t' from the depth
   encoder's bottleneck (flattened or globally averaged, optionally through a shared 1x1
