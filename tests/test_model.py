@@ -465,7 +465,11 @@ def test_per_sequence_round_trips_its_config_checkpoint_and_plan(per_sequence_mo
     tf.train.Checkpoint(model=clone).restore(path).assert_existing_objects_matched()
     np.testing.assert_array_equal(clone.sequence_intrinsics.raw.numpy(),
                                   m.sequence_intrinsics.raw.numpy())
-    # The plan has no intrinsics FC group (never run) and no layer for the 4 x C table.
+    # The plan has no intrinsics FC group (never run) and no layer for the 4 x C table;
+    # neither has calibrated mode's.
     plan = architecture_plan(per_sequence("combined"), H, W)
     assert not [s for s in plan if s.part == "intrinsics"]
     assert sum(s.params for s in plan) + 4 * len(DATES) == m.count_params()
+    calibrated = small("combined", intrinsics="calibrated", calibration=(0.5, 1.5, 0.5, 0.5))
+    assert sum(s.params for s in architecture_plan(calibrated, H, W)) \
+        == build_model(calibrated, H, W).count_params()
