@@ -389,6 +389,24 @@ def test_intrinsics_group_options_apply_to_the_per_sequence_table():
         assert float(opt.learning_rate) == pytest.approx(want, rel=1e-6, abs=0.0), step
 
 
+def test_per_sequence_train_step_of_the_separate_arch(synthetic_root):
+    """One train step of the separate arch (the run below trains the combined one) on a real
+    batch: the rows of the batch's calibrations move, a calibration without samples not."""
+    cfg = tiny_config("model.arch=separate", "model.intrinsics_head=per_sequence",
+                      "model.calibration_dates=['a', 'b', 'c']", "train.lr_start_steps={}")
+    ds = kitti.RawDataset(synthetic_root / "raw", synthetic_root / "splits" / "train_files.txt",
+                          cfg.data.src_offsets)
+    batch = next(iter(pipeline.make_dataset(ds, cfg.data, 2, training=False)))
+    batch["calibration_index"] = tf.constant([2, 0], tf.int32)
+    model = build_model(cfg.model, cfg.data.height, cfg.data.width, seed=0)
+    before = model.sequence_intrinsics.raw.numpy()
+    step = training.TrainStep(model, training.make_optimizers(model, cfg.train), cfg,
+                              tf.distribute.get_strategy(), jit_compile=False)
+    assert bool(step(batch, 1.0)[2])
+    moved = np.any(model.sequence_intrinsics.raw.numpy() != before, axis=1)
+    assert moved.tolist() == [True, False, True]
+
+
 def test_per_sequence_run_learns_one_k_per_date(synthetic_root, tmp_path):
     """train_on_kitti_root with per_sequence: batches carry calibration_index, each date's K
     moves from the seeded initial draw, a listed date without samples keeps it, and the
