@@ -200,6 +200,13 @@ def run_inference(model_dir: str | os.PathLike, input_path: str | os.PathLike,
             "intrinsics_per_pair": [dict(zip(INTRINSICS_NAMES, k)) for k in intrinsics],
             "trajectory": {"kitti": "trajectory_kitti.txt", "tum": "trajectory_tum.txt",
                            "convention": "camera-to-world poses, world = first camera"}})
+    head = model.meta.get("intrinsics_head", "fc")
+    summary["intrinsics_head"] = head
+    if head == "per_sequence":
+        # infer has no drive date: the default K is the one rule for unknown footage.
+        summary["intrinsics_source"] += ("; a per_sequence model without a date gives its "
+                                         "default K, the mean of its per-date K "
+                                         "(intrinsics_per_calibration in its metadata)")
     obs = model.meta.get("observability") or unknown_observability(
         model.meta.get("intrinsics_mode", "learned"))
     summary["observability"] = obs

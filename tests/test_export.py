@@ -273,6 +273,16 @@ def test_per_sequence_export_carries_the_learned_k_per_date(synthetic_root, per_
     depth = protocols.predict_depth(module, run_meta, frame, date=dates[1])
     np.testing.assert_allclose(depth, depth_default["depth"].numpy()[0] * want[dates[1]][0]
                                / k[0], rtol=1e-5)
+    # infer.py knows no date: the default K, and intrinsics.json says why.
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for i, f in enumerate(_frames(synthetic_root, 2)):
+        cv2.imwrite(str(folder / f"{i:04d}.png"), cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+    summary = inference.run_inference(out, folder, tmp_path / "infer")
+    assert summary["intrinsics_head"] == "per_sequence" and "default K" in \
+        summary["intrinsics_source"]
+    np.testing.assert_allclose([summary["intrinsics_mean"][n] for n in ("fx", "fy", "x0", "y0")],
+                               k, rtol=1e-5)
 
 
 def test_per_sequence_export_refuses_a_camera_other_than_its_default(per_sequence_run,
