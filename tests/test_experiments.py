@@ -317,6 +317,32 @@ def test_intrinsics_study_smoke(tiny_data, workspace, capsys):
     assert float(agg["fx"]) == pytest.approx(np.mean([float(r["fx"]) for r in runs]))
 
 
+# Four trainings (two sequences x two heads).
+@pytest.mark.slow
+def test_intrinsics_study_reports_both_heads_on_the_same_runs(tiny_data, workspace, capsys):
+    intrinsics_study = script("intrinsics_study")
+    results = workspace["results"] / "heads"
+    args = script_args(tiny_data, workspace, "--runs", "2", "--heads", "fc", "per_sequence")
+    args[args.index("--results") + 1] = str(results)
+    assert intrinsics_study.main(args) == 0
+    capsys.readouterr()
+    md = (results / "table3.md").read_text()
+    for needle in ("Learned, ours (", "Learned, ours per-sequence (", "error % per-sequence",
+                   "Fang et al., ICRA 2022", "training runs: 4"):
+        assert needle in md, needle
+    rows = _csv(results / "table3.csv")
+    runs = [r for r in rows if r["row"] == "run"]
+    assert [(r["head"], r["seed"]) for r in runs] == [
+        ("fc", "0"), ("fc", "1"), ("per_sequence", "0"), ("per_sequence", "1")]
+    fc, per_seq = runs[:2], runs[2:]
+    for a, b in zip(fc, per_seq):       # the same drive and initial draw for both heads
+        assert (a["drive"], a["init_fx"], a["init_x0"]) == (b["drive"], b["init_fx"], b["init_x0"])
+    assert fc[0]["fx"] != per_seq[0]["fx"]
+    info = json.loads((results / "table3.json").read_text())
+    assert set(info["aggregate_by_head"]) == {"fc", "per_sequence"}
+    assert info["aggregate"] == info["aggregate_by_head"]["fc"]
+
+
 @pytest.mark.slow
 def test_loss_curves_smoke(tiny_data, workspace, capsys):
     loss_curves = script("loss_curves")
