@@ -169,6 +169,27 @@ def evaluate_run(run, data, drive: str, split: Path, max_pairs) -> tuple[dict, l
     return row, [rep[nm]["gt"] for nm in INTRINSICS_NAMES]
 
 
+def footage_verdict(per_run: list[dict], aggs: dict) -> str:
+    """Plain sentences: per focal length (and its principal point, which inherits its bound),
+    how many sequences determine it by eq. 9 and how far the learned mean is from the truth."""
+    lines = []
+    for focal, centre in (("fx", "x0"), ("fy", "y0")):
+        verdicts = [r[f"{focal}_verdict"] for r in per_run]
+        n_det = sum(v == "determined" for v in verdicts)
+        bounds = [r[f"bound_{focal}"] for r in per_run]
+        errs = ", ".join(f"{head} {aggs[head][focal]['rel_error'] * 100:.1f} % / "
+                         f"{aggs[head][centre]['rel_error'] * 100:.1f} %" for head in aggs)
+        gt = per_run[0][f"gt_{focal}"]
+        what = ("determines" if n_det == len(verdicts) else
+                "does not determine" if n_det == 0 else "only partly determines")
+        lines.append(f"- The footage **{what} {focal}** ({n_det} of {len(verdicts)} runs "
+                     f"'determined'; eq. 9 bound {min(bounds):.4g}-{max(bounds):.4g} px against "
+                     f"{focal} = {gt:.1f} px); learned mean error {focal} / {centre}: {errs}."
+                     + ("" if n_det else f" Its {focal} and {centre} values are what the "
+                        "loss's flat direction left them at, not measurements."))
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None):
     args = parse_args(argv)
     quiet_tensorflow()
@@ -291,6 +312,7 @@ def main(argv=None):
     ]
     report.add("Table III (mean ± std over runs)", evaluation.format_markdown_table(
         main_rows, main_cols, floats, main_headers))
+    report.add("What the footage determines", footage_verdict(per_run, aggs))
     report.add("Per sequence (this implementation)", evaluation.format_markdown_table(
         seq_rows, seq_cols, {"r_y_rms": ".2e", "r_x_rms": ".2e", "bound_fx": ".4g",
                              "bound_fy": ".4g"}, seq_headers))

@@ -303,7 +303,8 @@ def test_intrinsics_study_smoke(tiny_data, workspace, capsys):
     md = (res / "table3.md").read_text()
     for needle in ("298.4 ± 2.3", "295.8", "483.1 ± 3.6", "published, KITTI 2011_09_28",
                    "2021_09_27_drive_0001_sync", "2021_09_27_drive_0002_sync",
-                   "ground-truth rotations", "δfx bound"):
+                   "ground-truth rotations", "δfx bound", "What the footage determines",
+                   " fy** ("):
         assert needle in md, needle
     rows = _csv(res / "table3.csv")
     runs = [r for r in rows if r["row"] == "run"]

@@ -221,6 +221,8 @@ def per_sequence_run(synthetic_root, tmp_path_factory):
     return run
 
 
+# 16-37 s on the shared 2-core machine (the SavedModel round trip of a trained run).
+@pytest.mark.slow
 def test_per_sequence_export_carries_the_learned_k_per_date(synthetic_root, per_sequence_run,
                                                             tmp_path):
     model, cfg, default = training.load_trained_model(per_sequence_run)

@@ -131,8 +131,18 @@ def readme_table2_rows(info: dict) -> list[str]:
             f"{fmt_pm(r['ate5_mean'], r['ate5_std'])} |" for r in info["rows"]]
 
 
+def readme_loss_curves_rows(info: dict) -> list[str]:
+    c, t = info["curves"], info["timing"]
+    return [f"combined **{t['combined']['step_s']:.3f} s**",
+            f"separate\n**{t['separate']['step_s']:.3f} s**"] + [
+        f"| {e + 1} | {fmt_pm(c['separate']['mean'][e], c['separate']['std'][e])} | "
+        f"{fmt_pm(c['combined']['mean'][e], c['combined']['std'][e])} |"
+        for e in range(len(c["combined"]["mean"]))]
+
+
 @pytest.mark.parametrize("stem, rows", [("table1", readme_table1_rows),
-                                        ("table2", readme_table2_rows)])
+                                        ("table2", readme_table2_rows),
+                                        ("loss_curves", readme_loss_curves_rows)])
 def test_readme_shows_the_committed_rows(stem, rows):
     if not committed(stem):
         pytest.skip(f"results/{stem}.md is not committed yet")

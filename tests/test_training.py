@@ -392,6 +392,8 @@ def test_intrinsics_group_options_apply_to_the_per_sequence_table():
         assert float(opt.learning_rate) == pytest.approx(want, rel=1e-6, abs=0.0), step
 
 
+# 16-31 s on the shared 2-core machine: the combined per_sequence run covers the fast path.
+@pytest.mark.slow
 def test_per_sequence_train_step_of_the_separate_arch(synthetic_root):
     """One train step of the separate arch (the run below trains the combined one) on a real
     batch: the rows of the batch's calibrations move, a calibration without samples not."""
