@@ -175,16 +175,20 @@ def footage_verdict(per_run: list[dict], aggs: dict) -> str:
     lines = []
     for focal, centre in (("fx", "x0"), ("fy", "y0")):
         verdicts = [r[f"{focal}_verdict"] for r in per_run]
-        n_det = sum(v == "determined" for v in verdicts)
+        counts = {v: verdicts.count(v) for v in ("determined", "weakly determined",
+                                                  "not determined")}
         bounds = [r[f"bound_{focal}"] for r in per_run]
         errs = ", ".join(f"{head} {aggs[head][focal]['rel_error'] * 100:.1f} % / "
                          f"{aggs[head][centre]['rel_error'] * 100:.1f} %" for head in aggs)
         gt = per_run[0][f"gt_{focal}"]
-        what = ("determines" if n_det == len(verdicts) else
+        n_det = counts["determined"] + counts["weakly determined"]
+        what = ("determines" if counts["determined"] == len(verdicts) else
+                "weakly determines" if n_det == len(verdicts) else
                 "does not determine" if n_det == 0 else "only partly determines")
-        lines.append(f"- The footage **{what} {focal}** ({n_det} of {len(verdicts)} runs "
-                     f"'determined'; eq. 9 bound {min(bounds):.4g}-{max(bounds):.4g} px against "
-                     f"{focal} = {gt:.1f} px); learned mean error {focal} / {centre}: {errs}."
+        tally = ", ".join(f"{n} {v}" for v, n in counts.items() if n)
+        lines.append(f"- The footage **{what} {focal}** (runs: {tally}; eq. 9 bound "
+                     f"{min(bounds):.4g}-{max(bounds):.4g} px against {focal} = {gt:.1f} px); "
+                     f"learned mean error {focal} / {centre}: {errs}."
                      + ("" if n_det else f" Its {focal} and {centre} values are what the "
                         "loss's flat direction left them at, not measurements."))
     return "\n".join(lines) + "\n"
