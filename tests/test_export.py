@@ -287,6 +287,8 @@ def test_per_sequence_export_carries_the_learned_k_per_date(synthetic_root, per_
                                k, rtol=1e-5)
 
 
+# Needs the trained per_sequence_run fixture (~10 s): slow, as the other users of it.
+@pytest.mark.slow
 def test_per_sequence_export_refuses_a_camera_other_than_its_default(per_sequence_run,
                                                                      tmp_path):
     model, cfg, default = training.load_trained_model(per_sequence_run)

@@ -412,6 +412,8 @@ def test_per_sequence_train_step_of_the_separate_arch(synthetic_root):
     assert moved.tolist() == [True, False, True]
 
 
+# A short training (~13 s quiet): slow, so that make test stays within 8 min.
+@pytest.mark.slow
 def test_per_sequence_run_learns_one_k_per_date(synthetic_root, tmp_path):
     """train_on_kitti_root with per_sequence: batches carry calibration_index, each date's K
     moves from the seeded initial draw, a listed date without samples keeps it, and the
