@@ -83,13 +83,19 @@ def test_parameter_group_keys_are_checked_when_set(key):
         Config().override([f"train.{key}={{intrinsic: {value}}}"])
 
 
-def test_a_bad_value_in_a_yaml_file_names_the_file_key_and_line(tmp_path):
+def load_error(tmp_path, text: str):
+    """``(path, message)`` of the ConfigError that loading ``text`` from a YAML file raises."""
     p = tmp_path / "bad.yaml"
-    p.write_text("model:\n  arch: combined\ntrain:\n  steps: 3\n"
-                 "  lr_multipliers: {intrinsics: 30, intrinsic: 2}\n")
+    p.write_text(text)
     with pytest.raises(ConfigError) as e:
         Config.load(p)
-    assert str(e.value).startswith(f"{p}:5: train.lr_multipliers key: 'intrinsic' is not one of")
+    return p, str(e.value)
+
+
+def test_a_bad_value_in_a_yaml_file_names_the_file_key_and_line(tmp_path):
+    p, error = load_error(tmp_path, "model:\n  arch: combined\ntrain:\n  steps: 3\n"
+                                    "  lr_multipliers: {intrinsics: 30, intrinsic: 2}\n")
+    assert error.startswith(f"{p}:5: train.lr_multipliers key: 'intrinsic' is not one of")
     p.write_text("model:\n  arch: seperate\n")
     with pytest.raises(ConfigError, match=rf"^{p}:2: model\.arch: 'seperate' is not one of"):
         Config.load(p)
@@ -121,12 +127,9 @@ def test_per_sequence_with_calibrated_intrinsics_is_refused_at_load(tmp_path):
     with pytest.raises(ConfigError, match=want):       # one at a time: the second is refused
         Config().override(["model.intrinsics=calibrated"]).override(
             ["model.intrinsics_head=per_sequence"])
-    p = tmp_path / "bad.yaml"
-    p.write_text("model:\n  intrinsics: calibrated\n  arch: combined\n"
-                 "  intrinsics_head: per_sequence\n")
-    with pytest.raises(ConfigError) as e:
-        Config.load(p)
-    assert str(e.value).startswith(f"{p}:4: {want}")
+    p, error = load_error(tmp_path, "model:\n  intrinsics: calibrated\n  arch: combined\n"
+                                    "  intrinsics_head: per_sequence\n")
+    assert error.startswith(f"{p}:4: {want}")
     # Each alone, and per_sequence with learned K, are fine.
     Config().override(["model.intrinsics=calibrated", "model.intrinsics_head=fc"])
     Config().override(["model.intrinsics=learned", "model.intrinsics_head=per_sequence"])
