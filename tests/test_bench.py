@@ -88,3 +88,13 @@ def test_size_selection():
     with pytest.raises(ValueError, match="unknown size"):
         bench.size_configs(quick=False, tiny=False, names=("gpu",))
     assert len(train_variants(quick=True)) == 3 and len(train_variants(False)) == 4
+
+
+def test_precision_selection():
+    assert train_variants(False, ("float32",)) == [(a, "float32") for a in ARCHS]
+    assert train_variants(True, ("mixed_bfloat16",)) == [("combined", "mixed_bfloat16")]
+    with pytest.raises(ValueError, match="unknown precision"):
+        train_variants(False, ("float16",))
+    with pytest.raises(ValueError, match="unknown precision"):
+        train_variants(False, ())
+    assert bench_cli.parse_args(["--precisions", "float32"]).precisions == "float32"

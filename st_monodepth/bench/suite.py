@@ -61,12 +61,19 @@ def size_configs(quick: bool, tiny: bool, names: tuple[str, ...] | None = None) 
     return {n: Config.load(n) for n in SIZES if n in names}
 
 
-def train_variants(quick: bool) -> list[tuple[str, str]]:
+def train_variants(quick: bool, precisions: tuple[str, ...] = PRECISIONS) -> list[tuple[str, str]]:
     """(arch, precision) pairs timed: all four, or with ``quick`` the three that give both
-    ratios (tracing each train step costs ~30 s here, which is most of the quick budget)."""
+    ratios (tracing each train step costs ~30 s here, which is most of the quick budget);
+    only those in ``precisions``."""
+    unknown = set(precisions) - set(PRECISIONS)
+    if unknown or not precisions:
+        raise ValueError(f"unknown precision(s) {sorted(unknown)}; precisions are "
+                         f"{list(PRECISIONS)}")
     if quick:
-        return [("combined", "float32"), ("separate", "float32"), ("combined", "mixed_bfloat16")]
-    return [(a, p) for a in ARCHS for p in PRECISIONS]
+        pairs = [("combined", "float32"), ("separate", "float32"), ("combined", "mixed_bfloat16")]
+    else:
+        pairs = [(a, p) for a in ARCHS for p in PRECISIONS]
+    return [(a, p) for a, p in pairs if p in precisions]
 
 
 def summarise(report: dict) -> dict:
@@ -122,11 +129,13 @@ def machine_info() -> dict:
 
 
 def run(quick: bool = False, tiny: bool = False, trace_dir: str | None = None,
-        sizes: tuple[str, ...] | None = None,
+        sizes: tuple[str, ...] | None = None, precisions: tuple[str, ...] = PRECISIONS,
         log=lambda s: print(s, file=sys.stderr, flush=True)) -> dict:
     from ..data.kitti import RawDataset
     t_start = time.perf_counter()
-    report: dict = {"quick": quick, "tiny": tiny, "machine": machine_info(), "rss_mb": {}}
+    variants = train_variants(quick, precisions)
+    report: dict = {"quick": quick, "tiny": tiny, "precisions": list(precisions),
+                    "machine": machine_info(), "rss_mb": {}}
     small = quick or tiny
     log("ceiling ...")
     report["ceiling"] = measure_ceiling(matmul_n=512 if tiny else 2048 if quick else 4096,
@@ -139,13 +148,14 @@ def run(quick: bool = False, tiny: bool = False, trace_dir: str | None = None,
     largest = next(iter(sizes))
     for size, base in sizes.items():
         steps = 2 if tiny else (4 if size == "paper" else 5 if quick else 20)
-        for arch, prec in train_variants(quick):
+        for arch, prec in variants:
             cfg = base.override([f"model.arch={arch}", f"train.precision={prec}"])
             log(f"train step {size} {cfg.data.width}x{cfg.data.height} {arch} {prec} ...")
             trace = (trace_dir if trace_dir and size == largest and arch == "combined"
                      and prec == "float32" else None)
             r = bench_train_step(cfg, steps=steps, warmup=1 if small else 2,
-                                 count_flops=(prec == "float32"), trace_dir=trace)
+                                 count_flops=prec == "float32" or "float32" not in precisions,
+                                 trace_dir=trace)
             r["size"] = size
             report["train"].append(r)
             log(f"  {r['step_s']:.3f} s/step, {r['samples_per_s']:.2f} samples/s")
@@ -165,7 +175,7 @@ def run(quick: bool = False, tiny: bool = False, trace_dir: str | None = None,
         tmp = Path(tmp)
         infer_cfg = next(iter(size_configs(False, tiny).values()))   # paper: 256x512
         report["infer_ms"] = {}
-        for prec in PRECISIONS[:1] if quick else PRECISIONS:
+        for prec in [p for p in (PRECISIONS[:1] if quick else PRECISIONS) if p in precisions]:
             log(f"inference {infer_cfg.data.width}x{infer_cfg.data.height} {prec} ...")
             cfg = infer_cfg.override([f"train.precision={prec}"])
             report["infer_ms"][prec] = bench_inference(cfg, tmp / f"model_{prec}",
@@ -205,6 +215,8 @@ def format_table(report: dict) -> str:
     for k, v in s["combined_over_separate_speed"].items():
         lines.append(f"combined / separate speed ({k}): {v:.2f}x")
     applicable = s.get("bf16_ratio_applicable", True)
+    if not s["bf16_over_fp32_speed"]:
+        lines.append(f"bf16 / fp32 speed: not timed (precisions {', '.join(report.get('precisions', []))})")
     for k, v in s["bf16_over_fp32_speed"].items():
         lines.append(f"bf16 / fp32 speed ({k}): {v:.2f}x"
                      + ("" if applicable else " (not applicable: no native bf16 on this machine)"))

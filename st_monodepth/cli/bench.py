@@ -1,6 +1,7 @@
 """Speed and memory of training and inference, measured against this machine's own ceiling.
 
-    st-bench --json results/bench.json [--quick] [--trace DIR]
+    st-bench --json results/bench.json [--quick] [--trace DIR] [--sizes paper,cpu]
+             [--precisions float32,mixed_bfloat16]
 
 What is measured, and the report's JSON keys: :mod:`st_monodepth.bench.suite`.
 ``--quick`` times the cpu size only, three of the four (arch, precision) variants, fp32
@@ -14,7 +15,7 @@ import argparse
 import json
 from pathlib import Path
 
-from ..bench.suite import SIZES
+from ..bench.suite import PRECISIONS, SIZES
 from . import quiet_tensorflow, run_main
 
 
@@ -26,6 +27,10 @@ def parse_args(argv=None):
     p.add_argument("--trace", metavar="DIR", help="write a TF profiler trace of a few steps")
     p.add_argument("--sizes", help=f"comma-separated subset of {','.join(SIZES)} to time "
                                    "(default: both; cpu with --quick)")
+    p.add_argument("--precisions", default=",".join(PRECISIONS),
+                   help=f"comma-separated subset of {','.join(PRECISIONS)} to time (default: "
+                        "all; float32 alone skips bfloat16, which without native support only "
+                        "measures TensorFlow's emulation at ~1/3 of the speed)")
     return p.parse_args(argv)
 
 
@@ -34,7 +39,9 @@ def main(argv=None):
     quiet_tensorflow()
     sizes = tuple(x.strip() for x in args.sizes.split(",") if x.strip()) if args.sizes else None
     from ..bench.suite import format_table, run
-    report = run(quick=args.quick, tiny=args.tiny, trace_dir=args.trace, sizes=sizes)
+    precisions = tuple(x.strip() for x in args.precisions.split(",") if x.strip())
+    report = run(quick=args.quick, tiny=args.tiny, trace_dir=args.trace, sizes=sizes,
+                 precisions=precisions)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
