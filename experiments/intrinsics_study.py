@@ -169,6 +169,11 @@ def evaluate_run(run, data, drive: str, split: Path, max_pairs) -> tuple[dict, l
     return row, [rep[nm]["gt"] for nm in INTRINSICS_NAMES]
 
 
+def run_tag(head: str, drive: str) -> str:
+    """The run folder's name before its hash (the FC head's runs keep their older name)."""
+    return f"intrinsics-{drive}" if head == "fc" else f"intrinsics-{head}-{drive}"
+
+
 def footage_verdict(per_run: list[dict], aggs: dict) -> str:
     """Plain sentences: per focal length (and its principal point, which inherits its bound),
     how many sequences determine it by eq. 9 and how far the learned mean is from the truth."""
@@ -212,9 +217,16 @@ def main(argv=None):
     if args.dry_run:
         # The drives were found with both cameras by sequences(); each run trains on all
         # frames of its drive (the split is written when it trains).
-        planned = [C.PlannedRun(f"intrinsics ({head}) {date}/{drive}, seed "
-                                f"{base_cfg.train.seed + i}", run_config(base_cfg, head, i))
-                   for head in args.heads for i, drive in enumerate(drives)]
+        # A drive's split exists once its run has started: then the plan can say whether
+        # that run is finished (reused) or partial.
+        planned = []
+        for head in args.heads:
+            for i, drive in enumerate(drives):
+                cfg, split = run_config(base_cfg, head, i), split_dir / f"{drive}.txt"
+                planned.append(C.PlannedRun(
+                    f"intrinsics ({head}) {date}/{drive}, seed {cfg.train.seed}", cfg,
+                    C.run_dir_for(args, data, cfg, run_tag(head, drive), split)
+                    if split.is_file() else None))
         return C.dry_run("intrinsics_study", args, dataclasses.replace(
             data, train_split=None, val_split=None, test_split=None), planned,
             base_cfg.data.src_offsets, need_test=False)
@@ -229,8 +241,7 @@ def main(argv=None):
             split = write_drive_split(split_dir / f"{drive}.txt", date, drive, frames)
             cfg = run_config(base_cfg, head, i)
             progress.start(f"{head} head, {drive}, seed {cfg.train.seed}, {cfg.train.steps} steps")
-            tag = f"intrinsics-{drive}" if head == "fc" else f"intrinsics-{head}-{drive}"
-            run = C.train_or_reuse(C.run_dir_for(args, data, cfg, tag, split),
+            run = C.train_or_reuse(C.run_dir_for(args, data, cfg, run_tag(head, drive), split),
                                    cfg, data.raw_root, split, None, data.fingerprint,
                                    progress=not args.no_progress)
             progress.done(run)
