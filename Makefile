@@ -14,6 +14,10 @@ RUN ?=
 # DRY_RUN=1: check the data against the split lists and print the planned runs with an
 # estimated time (from results/bench.json), train nothing.
 DRY_RUN ?=
+# Intrinsics heads of make intrinsics-study: fc (the paper's; the default) and/or per_sequence,
+# e.g. HEADS="fc per_sequence" trains and reports both on the same drives and seeds (twice
+# the runs and the time).
+HEADS ?= fc
 XARGS = $(if $(KITTI_RAW),--kitti-raw $(KITTI_RAW)) $(if $(DRY_RUN),--dry-run)
 PYTEST_ARGS ?=
 
@@ -62,7 +66,7 @@ table2: $(STAMP)
 	$(PY) experiments/table2.py --scale $(SCALE) $(XARGS) $(if $(RUN),--run $(RUN)) $(if $(KITTI_ODOM),--kitti-odom $(KITTI_ODOM))
 
 intrinsics-study: $(STAMP)
-	$(PY) experiments/intrinsics_study.py --scale $(SCALE) $(XARGS)
+	$(PY) experiments/intrinsics_study.py --scale $(SCALE) $(XARGS) --heads $(HEADS)
 
 ## The intrinsics verdict against what was learned: turning vs straight synthetic footage,
 ## cpu preset (results/observability_check.md).

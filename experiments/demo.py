@@ -155,6 +155,14 @@ def _convergence(run_dir: Path) -> dict:
     return out
 
 
+def _seconds_per_step(run_dir: Path) -> float | None:
+    """The run's training seconds per step from its log (XLA compiling, validation and
+    checkpoints included), whether it trained now or was reused."""
+    from st_monodepth.rundir import RunDir, read_jsonl
+    timed = [r for r in read_jsonl(RunDir(run_dir).metrics) if "time_s" in r]
+    return timed[-1]["time_s"] / timed[-1]["step"] if timed else None
+
+
 def _self_diagnosis(run_dir: Path) -> dict:
     """The training run's own verdict per parameter (``RUN/observability.json``)."""
     from st_monodepth.rundir import RunDir
@@ -176,6 +184,10 @@ def _summary(cfg, run, depth, depth_med, baseline, odom, intr_mean, infer, timin
                          for s, m in odom.items()},
             "intrinsics": intr_mean, "inference_frames": infer["frames"],
             "within_3_percent_from": _convergence(Path(run.run_dir)),
+            "train_step_s": _seconds_per_step(Path(run.run_dir)),
+            "run": run.describe(),
+            "provenance": {"commit": C.code_version(), "machine": C.machine_summary(),
+                           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())},
             "self_diagnosis": _self_diagnosis(Path(run.run_dir)),
             "timings_s": timings}
 
@@ -189,7 +201,10 @@ def _report(s, depth, odom, intr_reports):
     lines = ["# st_monodepth demo report", "",
              f"Synthetic KITTI-format data, combined model, `cpu` preset at {s['resolution']}, "
              f"{s['steps']} steps. Wall time {s['timings_s']['total_s'] / 60:.1f} min "
-             f"(training {s['timings_s']['train_s'] / 60:.1f} min).", "",
+             f"(training {s['timings_s']['train_s'] / 60:.1f} min"
+             + (f", {s['train_step_s']:.3f} s per step" if s["train_step_s"] else "") + ").", "",
+             f"Commit {s['provenance']['commit']}; {s['provenance']['machine']}; "
+             f"{s['provenance']['date']}. Run: {s['run']}.", "",
              "Running mean of the learned intrinsics within 3 % of the truth (and staying there) "
              "from: " + "; ".join(
                  f"{k} step {v['step']} ({v['time_s'] / 60:.1f} min of training)"
