@@ -91,11 +91,24 @@ def test_table3_markdown_agrees_with_its_json():
         pytest.skip("results/table3.md is not committed yet")
     _, info, tables = load("table3")
     main = tables[0]
-    learned_col = next(h for h in main[0] if h.startswith("Learned, ours"))
     assert len(info["runs"]) >= 5
-    for name, agg in info["aggregate"].items():
-        md = row_with(main, **{"Camera parameter": P.TABLE3_NAMES[name]})
-        assert md[learned_col] == fmt_pm(agg["learned"], agg["learned_std"], ".1f"), name
+    for head, aggs in table3_heads(info).items():
+        learned_col = TABLE3_LEARNED_COLUMN[head]
+        assert learned_col in main[0], (head, list(main[0]))
+        for name, agg in aggs.items():
+            md = row_with(main, **{"Camera parameter": P.TABLE3_NAMES[name]})
+            assert md[learned_col] == fmt_pm(agg["learned"], agg["learned_std"], ".1f"), \
+                (head, name)
+
+
+# Table III's learned-value column of each intrinsics head, as the study prints it.
+TABLE3_LEARNED_COLUMN = {"fc": "Learned, ours (256x64)",
+                         "per_sequence": "Learned, ours per-sequence (256x64)"}
+
+
+def table3_heads(info: dict) -> dict[str, dict]:
+    """``{head: {parameter: aggregate}}`` (a study of the FC head alone has only "aggregate")."""
+    return info.get("aggregate_by_head") or {"fc": info["aggregate"]}
 
 
 def test_loss_curves_markdown_agrees_with_its_json():
@@ -140,7 +153,22 @@ def readme_loss_curves_rows(info: dict) -> list[str]:
         for e in range(len(c["combined"]["mean"]))]
 
 
+def readme_table3_rows(info: dict) -> list[str]:
+    heads = table3_heads(info)
+    rows = []
+    for name in ("fx", "fy", "x0", "y0"):
+        cells = [name]
+        for aggs in heads.values():
+            a = aggs[name]
+            cells += [fmt_pm(a["learned"], a["learned_std"], ".1f"),
+                      f"{a['rel_error'] * 100:.1f} %"]
+        rows.append("| " + " | ".join(cells + [f"{next(iter(heads.values()))[name]['gt']:.1f}"])
+                    + " |")
+    return rows
+
+
 @pytest.mark.parametrize("stem, rows", [("table1", readme_table1_rows),
+                                        ("table3", readme_table3_rows),
                                         ("table2", readme_table2_rows),
                                         ("loss_curves", readme_loss_curves_rows)])
 def test_readme_shows_the_committed_rows(stem, rows):
