@@ -148,8 +148,15 @@ def bench_step_breakdown(cfg, repeats: int) -> dict:
     with _model_precision(cfg):
         model, step, batch = _train_setup(cfg)
         offsets = cfg.data.src_offsets
-        forward = tf.function(lambda b: model(b["left"], training=True, src_offsets=offsets)
-                              ["intrinsics"], jit_compile=False)
+        # Each function returns a sum over *all* it computed: a graph returning one output
+        # (or one variable's gradient) is pruned to what that needs, which had hidden the
+        # decoder from "forward" and every weight gradient but the first from "backward".
+        total = lambda tensors: tf.add_n([tf.reduce_sum(tf.cast(t, tf.float32))
+                                          for t in tf.nest.flatten(tensors) if t is not None])
+
+        @tf.function(jit_compile=False)
+        def forward(b):
+            return total(model(b["left"], training=True, src_offsets=offsets))
 
         @tf.function(jit_compile=False)
         def forward_loss(b):
@@ -161,7 +168,7 @@ def bench_step_breakdown(cfg, repeats: int) -> dict:
             with tf.GradientTape() as tape:
                 loss = losses.total_loss(b, model(b["left"], training=True, src_offsets=offsets),
                                          cfg.loss, 1.0)[0]
-            return tape.gradient(loss, model.trainable_variables)[0]
+            return total(tape.gradient(loss, model.trainable_variables))
 
         med = lambda fn: statistics.median(timed(lambda: fn(batch).numpy(), repeats, warmup=1))
         out = {"forward_s": med(forward), "forward_loss_s": med(forward_loss),
