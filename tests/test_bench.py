@@ -23,6 +23,7 @@ def test_ceiling_is_positive_and_takes_the_larger():
     assert c["ceiling_gflops_fp32"] == max(c["matmul_gflops_fp32"], c["conv_gflops_fp32"])
 
 
+@pytest.mark.slow   # 13-58 s here: make test stays within 8 min; make test-all runs it
 def test_counted_step_flops_cover_forward_and_backward():
     # The profiler's count of the traced train step must exceed the analytic forward count
     # of the depth network over every image of the batch (backward is about twice forward).

@@ -306,6 +306,7 @@ def test_pipeline_errors(two_drives, make_fake_raw_root):
         make_dataset(RawDataset(empty.root, empty.entries), cfg_(), 2)
 
 
+@pytest.mark.slow   # 13-58 s here: make test stays within 8 min; make test-all runs it
 def test_bench_data_tool_runs(two_drives, tmp_path):
     fake, _ = two_drives
     split = fake.write_split()

@@ -342,6 +342,7 @@ def test_bad_model_paths_and_options_are_clear_errors(tmp_path, exports):
     assert r.returncode == 2 and "applies to --format litert only" in r.stderr
 
 
+@pytest.mark.slow   # 13-58 s here: make test stays within 8 min; make test-all runs it
 def test_bench_deploy_reports_every_variant_at_toy_size(tmp_path):
     from st_monodepth.bench import deploy as bench_deploy
     # Two blocks: five conversions of a smaller graph (the figures themselves mean nothing).

@@ -239,6 +239,7 @@ def _csv(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow   # 13-58 s here: make test stays within 8 min; make test-all runs it
 def test_table1_smoke(tiny_data, workspace, capsys):
     table1 = script("table1")
     assert table1.main(script_args(tiny_data, workspace, "--post-process")) == 0

@@ -329,6 +329,7 @@ def _fit_pose(yaw, focal_error, steps=300, h=96, w=192, num_scales=2):
     return final, at_truth, translation.numpy(), trans_true
 
 
+@pytest.mark.slow   # 13-58 s here: make test stays within 8 min; make test-all runs it
 def test_wrong_focal_length_is_hidden_by_translation_but_not_by_rotation():
     # Pure translation: scaling the y and z components of t by 1.2 compensates fx × 1.2 exactly
     # (K̂ t̂ = K t), so the pose optimum reaches the loss of the truth.

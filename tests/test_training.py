@@ -52,6 +52,7 @@ def _trainer(cfg, root, run_dir, poison_step=None):
     return training.Trainer(cfg, run_dir, train_data)
 
 
+@pytest.mark.slow   # 13-58 s here: make test stays within 8 min; make test-all runs it
 def test_short_run_writes_config_metrics_checkpoints(synthetic_root, tmp_path):
     cfg = tiny_config()
     result = _trainer(cfg, synthetic_root, tmp_path / "run").fit(steps=5, progress=False)
@@ -76,6 +77,7 @@ def test_short_run_writes_config_metrics_checkpoints(synthetic_root, tmp_path):
         cfg.data.src_offsets)
 
 
+@pytest.mark.slow   # 13-58 s here: make test stays within 8 min; make test-all runs it
 def test_calibrated_mode_trains_pose_and_depth_with_the_calibration(synthetic_root, tmp_path):
     cfg = tiny_config("model.intrinsics=calibrated")
     with pytest.raises(ValueError, match="model.calibration"):
@@ -114,6 +116,7 @@ def test_calibrated_mode_trains_pose_and_depth_with_the_calibration(synthetic_ro
     assert meta["observability"]["warning"] is None
 
 
+@pytest.mark.slow   # 13-58 s here: make test stays within 8 min; make test-all runs it
 def test_resume_is_exact(synthetic_root, tmp_path):
     cfg = tiny_config()
     full = _trainer(cfg, synthetic_root, tmp_path / "full")
@@ -155,6 +158,7 @@ def test_nonfinite_loss_stops_and_keeps_last_good_checkpoint(synthetic_root, tmp
     assert tf.train.latest_checkpoint(str(tmp_path / "run" / "checkpoints")).endswith("ckpt-4")
 
 
+@pytest.mark.slow   # 13-58 s here: make test stays within 8 min; make test-all runs it
 def test_nonfinite_batch_can_be_skipped(synthetic_root, tmp_path):
     cfg = tiny_config("train.on_nonfinite=skip")
     trainer = _trainer(cfg, synthetic_root, tmp_path / "run", poison_step=3)
@@ -180,6 +184,7 @@ def test_every_variable_gets_a_gradient_from_the_paper_loss(synthetic_root, arch
     assert not dead, f"variables without gradient: {dead}"
 
 
+@pytest.mark.slow   # 13-58 s here: make test stays within 8 min; make test-all runs it
 def test_mirrored_step_equals_single_device_step(synthetic_root, tmp_path):
     """Two logical CPUs must be configured before TF starts, hence the subprocess."""
     script = textwrap.dedent(f"""
