@@ -239,7 +239,7 @@ def _csv(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-@pytest.mark.slow   # 13-58 s here: make test stays within 8 min; make test-all runs it
+# Not slow: test_table2_smoke_reuses_the_table1_run reuses its two runs.
 def test_table1_smoke(tiny_data, workspace, capsys):
     table1 = script("table1")
     assert table1.main(script_args(tiny_data, workspace, "--post-process")) == 0
