@@ -151,19 +151,21 @@ def bench_step_breakdown(cfg, repeats: int) -> dict:
         # Each function returns a sum over *all* it computed: a graph returning one output
         # (or one variable's gradient) is pruned to what that needs, which had hidden the
         # decoder from "forward" and every weight gradient but the first from "backward".
+        # Compiled as the step is (train.jit_compile), so that the parts add up to it.
+        jit = cfg.train.jit_compile
         total = lambda tensors: tf.add_n([tf.reduce_sum(tf.cast(t, tf.float32))
                                           for t in tf.nest.flatten(tensors) if t is not None])
 
-        @tf.function(jit_compile=False)
+        @tf.function(jit_compile=jit)
         def forward(b):
             return total(model(b["left"], training=True, src_offsets=offsets))
 
-        @tf.function(jit_compile=False)
+        @tf.function(jit_compile=jit)
         def forward_loss(b):
             return losses.total_loss(b, model(b["left"], training=True, src_offsets=offsets),
                                      cfg.loss, 1.0)[0]
 
-        @tf.function(jit_compile=False)
+        @tf.function(jit_compile=jit)
         def gradients(b):
             with tf.GradientTape() as tape:
                 loss = losses.total_loss(b, model(b["left"], training=True, src_offsets=offsets),
