@@ -506,3 +506,15 @@ def test_dry_run_names_every_missing_file_and_plans_the_runs(make_fake_raw_root,
     args[args.index(str(test))] = str(test_ok)
     assert table1.main(args) == 0
     assert "data: complete for these splits" in capsys.readouterr().out
+
+
+def test_reports_state_what_precision_auto_picked_on_this_machine(monkeypatch):
+    from st_monodepth import runtime
+    from st_monodepth.config import Config
+    cfg = Config.load("cpu")
+    assert cfg.train.precision == "auto"
+    for native, picked in ((True, "mixed_bfloat16"), (False, "float32")):
+        monkeypatch.setattr(runtime, "native_bf16", lambda flags=None, n=native: (n, "test"))
+        assert C.describe_config(cfg).endswith(f"steps, precision auto = {picked} on this machine")
+    cfg = cfg.override(["train.precision=float32"])
+    assert C.describe_config(cfg).endswith("1800 steps, float32")

@@ -261,11 +261,21 @@ def training_label(data: Data, scale: str, run: TrainedRun) -> str:
     return f"this implementation, {data.short} ({scale} scale, {run.steps} steps)"
 
 
+def describe_precision(policy: str) -> str:
+    """``train.precision`` as a report should state it: ``auto`` with what it picks on this
+    machine (bf16 where it is native), since the two differ numerically."""
+    from ..runtime import resolve_precision
+    if policy != "auto":
+        return policy
+    return f"precision auto = {resolve_precision(policy)} on this machine"
+
+
 def describe_config(cfg) -> str:
     m, t = cfg.model, cfg.train
     return (f"{m.arch} network, {cfg.data.width}x{cfg.data.height} input, {m.num_blocks} "
             f"encoder blocks x{m.width_multiplier:g} width, batch {t.batch_size}, lr "
-            f"{t.learning_rate:g} ({t.lr_schedule}), {t.steps} steps, {t.precision}")
+            f"{t.learning_rate:g} ({t.lr_schedule}), {t.steps} steps, "
+            f"{describe_precision(t.precision)}")
 
 
 def first_step_staying_within(records, name: str, tolerance: float = 0.03):
