@@ -13,8 +13,10 @@ from st_monodepth.experiments import paper_results as P
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 
-# The experiment tables (make table1 table2 intrinsics-study loss-curves) committed so far.
-COMMITTED = ("table1", "table2", "table3", "loss_curves")
+# The experiment tables (make table1 table2 intrinsics-study loss-curves) committed so far;
+# TABLE3_RERUN is a later `make intrinsics-study` (FC head alone) kept as its timing record.
+TABLE3_RERUN = "table3_fc_rerun/table3"
+COMMITTED = ("table1", "table2", "table3", TABLE3_RERUN, "loss_curves")
 
 
 def load(stem: str) -> tuple[str, dict, list[list[dict]]]:
@@ -86,10 +88,11 @@ def test_table2_markdown_agrees_with_its_json():
         row_with(published, **{"Seq.": seq})
 
 
-def test_table3_markdown_agrees_with_its_json():
-    if not committed("table3"):
-        pytest.skip("results/table3.md is not committed yet")
-    _, info, tables = load("table3")
+@pytest.mark.parametrize("stem", ("table3", TABLE3_RERUN))
+def test_table3_markdown_agrees_with_its_json(stem):
+    if not committed(stem):
+        pytest.skip(f"results/{stem}.md is not committed yet")
+    _, info, tables = load(stem)
     main = tables[0]
     assert len(info["runs"]) >= 5
     for head, aggs in table3_heads(info).items():
