@@ -23,6 +23,14 @@ def test_ceiling_is_positive_and_takes_the_larger():
     assert c["ceiling_gflops_fp32"] == max(c["matmul_gflops_fp32"], c["conv_gflops_fp32"])
 
 
+@pytest.mark.parametrize("probe_s, size", ((1e9, 128), (0.0, 32)))
+def test_ceiling_matmul_grows_only_while_one_call_is_quick(probe_s, size):
+    # Emulated bf16 (no AVX512-BF16/AMX) would otherwise spend minutes per 4096² call.
+    c = bench.measure_ceiling(matmul_n=128, matmul_start=32, conv_hw=(16, 32),
+                              conv_channels=16, repeats=1, probe_s=probe_s)
+    assert c["matmul_n_fp32"] == c["matmul_n_bf16"] == size
+
+
 @pytest.mark.slow   # 13-58 s here: make test stays within 8 min; make test-all runs it
 def test_counted_step_flops_cover_forward_and_backward():
     # The profiler's count of the traced train step must exceed the analytic forward count

@@ -24,19 +24,32 @@ def fake_intrinsics(height: int, width: int) -> list[float]:
 # Ceiling
 # --------------------------------------------------------------------------------------------
 def measure_ceiling(matmul_n: int = 4096, conv_hw: tuple[int, int] = (128, 256),
-                    conv_channels: int = 128, repeats: int = 5) -> dict:
+                    conv_channels: int = 128, repeats: int = 5, probe_s: float = 0.25,
+                    matmul_start: int = 512) -> dict:
     """GFLOP/s of ``[n,n] x [n,n]`` and of a batch-4 3x3 conv (``C -> C`` channels, same
-    padding) in float32 and bfloat16; the best repeat counts (the ceiling, not the mean)."""
+    padding) in float32 and bfloat16; the best repeat counts (the ceiling, not the mean).
+
+    The matmul grows from ``matmul_start`` to ``matmul_n`` only while one call stays under ``probe_s``
+    seconds (``matmul_n_<dtype>`` says where it stopped): TF's emulated bf16 matmul runs at
+    ~0.2 GFLOP/s on CPUs without AVX512-BF16/AMX, where a 4096² product takes 11 min a call.
+    """
     import tensorflow as tf
     out = {}
     h, w = conv_hw
     c = conv_channels
+    mm = tf.function(lambda x: tf.reduce_sum(tf.cast(tf.matmul(x, x), tf.float32)),
+                     reduce_retracing=True)
     for dtype, tag in ((tf.float32, "fp32"), (tf.bfloat16, "bf16")):
-        a = tf.random.normal([matmul_n, matmul_n], dtype=tf.float32)
-        a = tf.cast(a, dtype)
-        mm = tf.function(lambda x: tf.reduce_sum(tf.cast(tf.matmul(x, x), tf.float32)))
-        t = min(timed(lambda: mm(a).numpy(), repeats))
-        out[f"matmul_gflops_{tag}"] = 2 * matmul_n ** 3 / t / 1e9
+        n = min(matmul_start, matmul_n)
+        while True:
+            a = tf.cast(tf.random.normal([n, n], dtype=tf.float32), dtype)
+            (probe,) = timed(lambda: mm(a).numpy(), 1, warmup=0)
+            if probe >= probe_s or n >= matmul_n:
+                break
+            n = min(2 * n, matmul_n)
+        t = min(timed(lambda: mm(a).numpy(), repeats, warmup=0) + [probe])
+        out[f"matmul_n_{tag}"] = n
+        out[f"matmul_gflops_{tag}"] = 2 * n ** 3 / t / 1e9
         x = tf.cast(tf.random.normal([4, h, w, c]), dtype)
         k = tf.cast(tf.random.normal([3, 3, c, c]) * 0.05, dtype)
         conv = tf.function(lambda x, k: tf.reduce_sum(tf.cast(
