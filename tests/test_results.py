@@ -14,9 +14,11 @@ from st_monodepth.experiments import paper_results as P
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 
 # The experiment tables (make table1 table2 intrinsics-study loss-curves) committed so far;
-# TABLE3_RERUN is a later `make intrinsics-study` (FC head alone) kept as its timing record.
+# TABLE1_RERUN / TABLE3_RERUN are later `make table1` / `make intrinsics-study` (FC head)
+# invocations that trained from scratch, kept as their end-to-end timing records.
+TABLE1_RERUN = "table1_rerun/table1"
 TABLE3_RERUN = "table3_fc_rerun/table3"
-COMMITTED = ("table1", "table2", "table3", TABLE3_RERUN, "loss_curves")
+COMMITTED = ("table1", "table2", "table3", TABLE1_RERUN, TABLE3_RERUN, "loss_curves")
 
 
 def load(stem: str) -> tuple[str, dict, list[list[dict]]]:
@@ -50,10 +52,11 @@ def row_with(table: list[dict], **cells) -> dict:
     return found[0]
 
 
-def test_table1_markdown_agrees_with_its_json():
-    if not committed("table1"):
-        pytest.skip("results/table1.md is not committed yet")
-    _, info, tables = load("table1")
+@pytest.mark.parametrize("stem", ("table1", TABLE1_RERUN))
+def test_table1_markdown_agrees_with_its_json(stem):
+    if not committed(stem):
+        pytest.skip(f"results/{stem}.md is not committed yet")
+    _, info, tables = load(stem)
     table = tables[0]
     headers = dict(zip(["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"],
                        ["Abs Rel", "Sq Rel", "RMSE", "RMSE log", "δ<1.25", "δ<1.25²",
