@@ -29,9 +29,9 @@ def measure_ceiling(matmul_n: int = 4096, conv_hw: tuple[int, int] = (128, 256),
     """GFLOP/s of ``[n,n] x [n,n]`` and of a batch-4 3x3 conv (``C -> C`` channels, same
     padding) in float32 and bfloat16; the best repeat counts (the ceiling, not the mean).
 
-    The matmul grows from ``matmul_start`` to ``matmul_n`` only while one call stays under ``probe_s``
-    seconds (``matmul_n_<dtype>`` says where it stopped): TF's emulated bf16 matmul runs at
-    ~0.2 GFLOP/s on CPUs without AVX512-BF16/AMX, where a 4096² product takes 11 min a call.
+    The matmul grows from ``matmul_start`` to ``matmul_n`` only while one call stays under
+    ``probe_s`` seconds (``matmul_n_<dtype>`` says where it stopped): TF's emulated bf16 matmul
+    runs at ~0.2 GFLOP/s on CPUs without AVX512-BF16/AMX, where a 4096² product takes ~10 min.
     """
     import tensorflow as tf
     out = {}

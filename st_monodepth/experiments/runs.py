@@ -264,7 +264,7 @@ def training_label(data: Data, scale: str, run: TrainedRun) -> str:
 def describe_precision(policy: str) -> str:
     """``train.precision`` as a report should state it: ``auto`` with what it picks on this
     machine (bf16 where it is native), since the two differ numerically."""
-    from ..runtime import resolve_precision
+    from ..runtime import resolve_precision   # imports TensorFlow: only when reporting
     if policy != "auto":
         return policy
     return f"precision auto = {resolve_precision(policy)} on this machine"
