@@ -25,11 +25,6 @@ model:
   init_fy_range: [2.2, 2.5]
   init_x0_range: [0.55, 0.60]
   init_y0_range: [0.55, 0.60]
-  # The principal point's FC outputs x2 (model.principal_point_scale): x0 moves twice as far
-  # per Adam step. On a tuning camera that is none of the demo's or the check's (scene seed
-  # 21, fx 0.65 W, x0 0.45 W; two training seeds) x0 ended 4.4 / 5.3 % off instead of
-  # 7.9 / 7.2 % and fx was unchanged (3.5 / 5.8 %).
-  principal_point_scale: 2.0
 loss:
   num_scales: 4
 train:
