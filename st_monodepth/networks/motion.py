@@ -65,7 +65,8 @@ class FCGroup(LayerGroup):
     """
 
     def __init__(self, units, outputs: int, out_std: float, bias, seeds: Seeds,
-                 scale: float | None = None, scale_name: str | None = None, **kwargs):
+                 scale: float | tuple[float, ...] | None = None, scale_name: str | None = None,
+                 **kwargs):
         super().__init__(**kwargs)
         name = self.name
         self.hidden = keep(self, [
