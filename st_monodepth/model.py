@@ -127,7 +127,8 @@ class STMonoDepth(keras.Model):
         self.rotation_head = FCGroup(cfg.fc_units, 3, 1e-2, None, seeds,
                                      scale=cfg.rotation_scale, name="rotation")
         # The FC group's output times (1, 1, pp, pp) is (a, b, c, d): its bias starts at the
-        # drawn (a, b, c / pp, d / pp).
+        # drawn (a, b, c / pp, d / pp). At 1.0 no layer is added, so existing runs' graphs and
+        # exports stay as they were.
         self.intrinsics_head = FCGroup(
             cfg.fc_units, 4, 1e-3, np.divide(intr_bias, (1.0, 1.0, pp, pp)), seeds,
             scale=None if pp == 1.0 else (1.0, 1.0, pp, pp), scale_name="intrinsics_raw",
