@@ -1,7 +1,6 @@
 """The combined and separate networks: contract, validation, parameters, init, gradients."""
 import dataclasses
 
-import keras
 import numpy as np
 import pytest
 import tensorflow as tf
@@ -265,6 +264,7 @@ def test_principal_point_scale_keeps_the_start_and_speeds_up_only_x0_y0():
         np.testing.assert_allclose(before.mean(0), np.float32(m.init_intrinsics) *
                                    [W, H, W, H], rtol=1e-2)
         head = m.intrinsics_head.out.trainable_variables   # only the output layer moves
+        import keras
         opt = keras.optimizers.Adam(1e-3)
         with tf.GradientTape() as tape:
             # A loss that pulls every intrinsic the same way, by the same pixel gradient.
