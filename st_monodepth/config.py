@@ -103,11 +103,6 @@ class ModelConfig:
     init_fy_range: tuple[float, float] = (1.2, 2.6)
     init_x0_range: tuple[float, float] = (0.4, 0.6)
     init_y0_range: tuple[float, float] = (0.4, 0.6)
-    # The FC group's principal-point outputs (c, d) are multiplied by this before the map
-    # above. Adam moves every weight by about the learning rate whatever its gradient's size,
-    # so this is how fast x0, y0 move against fx, fy (1.0: the paper's plain parametrisation;
-    # the per_sequence head learns (a, b, c, d) directly and ignores it).
-    principal_point_scale: float = 1.0
     # "learned": the paper's method, K predicted by the intrinsics group. "calibrated": K from
     # the dataset's calibration (a documented option for calibrated rigs, not the paper's
     # method); the trainer fills `calibration` = (fx/W, fy/H, x0/W, y0/H) from the data.

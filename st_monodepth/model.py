@@ -119,20 +119,14 @@ class STMonoDepth(keras.Model):
         self.init_intrinsics = _draw_initial_intrinsics(cfg, seed)   # fractions of W, H
         fx, fy, x0, y0 = self.init_intrinsics
         intr_bias = [*softplus_inverse([fx, fy]), x0 - 0.5, y0 - 0.5]
-        pp = float(cfg.principal_point_scale)
         # The pose outputs start at ~1e-2 of a unit-variance layer, i.e. ~1e-4 rad and 1e-3 m
         # with the default scales; the intrinsics at ~1e-3 around the drawn values.
         self.translation_head = FCGroup(cfg.fc_units, 3, 1e-2, None, seeds,
                                         scale=cfg.translation_scale, name="translation")
         self.rotation_head = FCGroup(cfg.fc_units, 3, 1e-2, None, seeds,
                                      scale=cfg.rotation_scale, name="rotation")
-        # The FC group's output times (1, 1, pp, pp) is (a, b, c, d): its bias starts at the
-        # drawn (a, b, c / pp, d / pp). At 1.0 no layer is added, so existing runs' graphs and
-        # exports stay as they were.
-        self.intrinsics_head = FCGroup(
-            cfg.fc_units, 4, 1e-3, np.divide(intr_bias, (1.0, 1.0, pp, pp)), seeds,
-            scale=None if pp == 1.0 else (1.0, 1.0, pp, pp), scale_name="intrinsics_raw",
-            name="intrinsics")
+        self.intrinsics_head = FCGroup(cfg.fc_units, 4, 1e-3, intr_bias, seeds,
+                                       name="intrinsics")
         self.pixel_intrinsics = PixelIntrinsics(name="intrinsics")
         # Calibrated mode never calls the intrinsics group, so it has no variables; it is still
         # constructed so that every other layer gets the same seed in both modes.

@@ -251,32 +251,6 @@ def test_intrinsics_start_in_the_configured_ranges_and_depend_on_the_seed():
     np.testing.assert_array_equal(again[0, 0], seen[1])
 
 
-def test_principal_point_scale_keeps_the_start_and_speeds_up_only_x0_y0():
-    """The gain starts from the same K, and under Adam (each weight moves ~lr whatever its
-    gradient's size) the principal point moves ``pp`` times as far while fx, fy move alike."""
-    x = _frames(2, 2, seed=4)
-    moved = {}
-    for pp in (1.0, 3.0):
-        cfg = small("combined", width_multiplier=0.125, fc_units=(16,),
-                    principal_point_scale=pp)
-        m = build_model(cfg, H, W, seed=2)
-        before = m(x)["intrinsics"].numpy().reshape(-1, 4)
-        np.testing.assert_allclose(before.mean(0), np.float32(m.init_intrinsics) *
-                                   [W, H, W, H], rtol=1e-2)
-        head = m.intrinsics_head.out.trainable_variables   # only the output layer moves
-        import keras
-        opt = keras.optimizers.Adam(1e-3)
-        with tf.GradientTape() as tape:
-            # A loss that pulls every intrinsic the same way, by the same pixel gradient.
-            loss = tf.reduce_sum(m(x)["intrinsics"])
-        opt.apply(tape.gradient(loss, head), head)
-        moved[pp] = (before - m(x)["intrinsics"].numpy().reshape(-1, 4)).mean(0)
-    np.testing.assert_allclose(moved[3.0][:2], moved[1.0][:2], rtol=1e-3)
-    np.testing.assert_allclose(moved[3.0][2:], 3.0 * moved[1.0][2:], rtol=1e-2)
-    with pytest.raises(ValueError, match="principal_point_scale"):
-        build_model(small("combined", principal_point_scale=0.0), H, W)
-
-
 @pytest.mark.parametrize("arch", ["combined", "separate"])
 def test_every_trainable_variable_gets_a_gradient(models, arch):
     _assert_every_variable_gets_a_gradient(models[arch])

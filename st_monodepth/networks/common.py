@@ -33,9 +33,6 @@ def validate(cfg: ModelConfig, height: int | None, width: int | None) -> None:
                            ("init_y0_range", cfg.init_y0_range)):
         if not lo <= hi:
             raise ValueError(f"model.{name}={(lo, hi)} must satisfy low <= high")
-    if not cfg.principal_point_scale > 0:
-        raise ValueError(f"model.principal_point_scale must be > 0, got "
-                         f"{cfg.principal_point_scale}")
     if cfg.intrinsics not in INTRINSICS_MODES:
         raise ValueError(f"model.intrinsics must be one of {INTRINSICS_MODES}, got "
                          f"{cfg.intrinsics!r}")

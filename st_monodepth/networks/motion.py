@@ -57,16 +57,13 @@ class FCGroup(LayerGroup):
     Hidden layers ``units`` with ReLU; the linear output layer runs in float32 and starts
     tiny (``out_std`` times a unit-variance init) so that the initial prediction is its bias:
     near-zero motion, or the randomly drawn initial intrinsics. Tiny, not zero, so that the
-    hidden layers get a gradient from the first step. ``scale`` (if given: one number or one
-    per output) multiplies the output (the pose groups' metres / radians per unit, the
-    intrinsics group's principal-point gain; ``scale_name`` names that layer, by default
-    the group's name). Layer names carry the group's name
+    hidden layers get a gradient from the first step. ``scale`` (if given) multiplies the
+    output (the pose groups' metres / radians per unit). Layer names carry the group's name
     (unique in a functional model); the attributes stay ``fc1..``, ``out`` (checkpoint keys).
     """
 
     def __init__(self, units, outputs: int, out_std: float, bias, seeds: Seeds,
-                 scale: float | tuple[float, ...] | None = None, scale_name: str | None = None,
-                 **kwargs):
+                 scale: float | None = None, **kwargs):
         super().__init__(**kwargs)
         name = self.name
         self.hidden = keep(self, [
@@ -81,9 +78,8 @@ class FCGroup(LayerGroup):
                 seed=seeds()),
             bias_initializer=keras.initializers.Constant(
                 np.zeros(outputs, np.float32) if bias is None else np.asarray(bias, np.float32)))
-        self.scale = None if scale is None else keras.layers.Rescaling(
-            [float(v) for v in scale] if np.ndim(scale) else float(scale), dtype="float32",
-            name=scale_name or name)
+        self.scale = None if scale is None else \
+            keras.layers.Rescaling(float(scale), dtype="float32", name=name)
 
     def predict(self, features, training=None):
         x = features
