@@ -30,7 +30,7 @@ Precision = Literal["auto", "float32", "mixed_bfloat16"]
 OnNonFinite = Literal["stop", "skip"]
 Strategy = Literal["default", "mirrored", "multiworker"]
 # The model's parameter groups (``STMonoDepth.parameter_groups``): the keys of
-# train.lr_multipliers, lr_start_steps and group_beta_1. "motion_code" (the combined arch's
+# train.lr_multipliers, lr_multiplier_steps, lr_start_steps and group_beta_1. "motion_code" (the combined arch's
 # optional 1x1 conv shared by the three FC groups) and "pose_cnn" (separate) exist only when
 # the model has them.
 ParameterGroup = Literal["encoder", "decoder", "pose_cnn", "motion_code", "translation",
@@ -147,6 +147,11 @@ class TrainConfig:
     clip_global_norm: float = 0.0     # 0 = no clipping
     # Learning-rate multipliers of parameter groups (PARAMETER_GROUPS); missing groups use 1.
     lr_multipliers: dict[ParameterGroup, float] = field(default_factory=dict)
+    # Steps during which a group's multiplier holds (missing groups: all steps); after them
+    # the group learns at 1x. E.g. {encoder: 600} with lr_multipliers {encoder: 0.3}: a slow
+    # encoder early keeps the bottleneck the FC groups read from shrinking to a constant
+    # (results/motion_code_collapse), then full speed for depth.
+    lr_multiplier_steps: dict[ParameterGroup, int] = field(default_factory=dict)
     # Steps during which a group is frozen (learning rate 0), e.g. {intrinsics: 800}: the
     # intrinsics only get a useful gradient once the pose head predicts rotation, and drift
     # along the loss's flat directions before that.

@@ -73,9 +73,10 @@ def test_closed_choices_are_checked_when_set(key, allowed):
     assert str(e.value) == f"{key}: 'nonsense' is not one of {list(allowed)}"
 
 
-@pytest.mark.parametrize("key", ["lr_multipliers", "lr_start_steps", "group_beta_1"])
+@pytest.mark.parametrize("key", ["lr_multipliers", "lr_multiplier_steps", "lr_start_steps",
+                                 "group_beta_1"])
 def test_parameter_group_keys_are_checked_when_set(key):
-    value = 2 if key == "lr_start_steps" else 0.5
+    value = 2 if key.endswith("_steps") else 0.5
     ok = Config().override([f"train.{key}={{intrinsics: {value}, pose_cnn: {value}}}"])
     assert getattr(ok.train, key) == {"intrinsics": value, "pose_cnn": value}
     with pytest.raises(ConfigError, match=rf"train\.{key} key: 'intrinsic' is not one of "

@@ -234,6 +234,29 @@ def test_learning_rate_schedule():
     assert float(step(49)) == pytest.approx(1e-3) and float(step(50)) == pytest.approx(1e-4)
 
 
+def test_an_early_only_multiplier_returns_to_the_base_rate():
+    lr = training.LearningRate(1e-3, "step", 0.1, 50, multiplier=0.3, multiplier_steps=20)
+    assert [float(lr(s)) for s in (0, 19, 20, 49, 50)] == pytest.approx(
+        [3e-4, 3e-4, 1e-3, 1e-3, 1e-4])
+    again = training.LearningRate.from_config(lr.get_config())
+    assert float(again(19)) == pytest.approx(3e-4) and float(again(20)) == pytest.approx(1e-3)
+
+
+def test_groups_with_different_multiplier_steps_get_their_own_optimisers():
+    cfg = tiny_config("train.lr_multipliers={encoder: 0.3, decoder: 0.3}",
+                      "train.lr_multiplier_steps={encoder: 5}")
+    model = build_model(cfg.model, cfg.data.height, cfg.data.width)
+    groups = model.parameter_groups()
+    rates = {}
+    for opt, variables in training.make_optimizers(model, cfg.train):
+        for name in ("encoder", "decoder"):
+            if any(v is groups[name][0] for v in variables):
+                opt.iterations.assign(10)
+                rates[name] = float(opt.learning_rate)
+    base = float(training.LearningRate.from_train_config(cfg.train)(10))
+    assert rates == pytest.approx({"encoder": base, "decoder": 0.3 * base})
+
+
 def test_temporal_warmup_weight():
     cfg = Config().override(["loss.temporal_start_step=10", "loss.temporal_ramp_steps=5"])
     w = [training.temporal_weight_at(s, cfg.loss) for s in (0, 9, 10, 12, 14, 100)]

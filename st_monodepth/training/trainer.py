@@ -368,8 +368,7 @@ class Trainer:
         rec.update(self.diagnosis.record(self.intrinsics_ema.numpy()))
         t = self.cfg.train
         for group in self.model.parameter_groups():
-            rec[f"lr_{group}"] = float(LearningRate.from_train_config(
-                t, t.lr_multipliers.get(group, 1.0), t.lr_start_steps.get(group, 0))(step - 1))
+            rec[f"lr_{group}"] = float(LearningRate.for_group(t, group)(step - 1))
         gt = self._first_local(batch["intrinsics_gt"]).numpy().mean(axis=0)
         rec.update({f"{n}_gt": float(v) for n, v in zip(INTRINSICS_NAMES, gt)})
         return rec
