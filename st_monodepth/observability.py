@@ -55,6 +55,12 @@ WEAKLY_BELOW = 1.5
 # Pairs whose own bound is below the focal length (|r| >= 2 f / size²) needed for each verdict.
 MIN_INFORMATIVE_PAIRS = {DETERMINED: 100, WEAKLY_DETERMINED: 10}
 
+# RMS spread of the predicted rotation over a step's pairs below which the pose head answers
+# every pair alike. Measured on batches of 4 test pairs of the make intrinsics-recovery runs
+# (results/motion_code_collapse): 8e-12 rad on the narrow camera, whose motion code had
+# collapsed to a constant; 1.5e-3 / 2.3e-3 rad on the KITTI-like / wide ones that learned.
+COLLAPSED_SPREAD_RAD = 1e-6
+
 # Which focal length and rotation axis each parameter's verdict rests on: (focal, axis index
 # in the axis-angle vector, image size it is divided by).
 _SOURCES = {"fx": ("fx", 1, "width"), "fy": ("fy", 0, "height"),
@@ -172,26 +178,57 @@ class SelfDiagnosis:
     Keeps running means of the per-step mean-square pitch and yaw and of the fraction of
     informative pairs over about the last ``window_steps`` steps (a mean while fewer steps
     have passed, an exponential average after), so the verdict reflects what the pose head
-    predicts now, not its silent first steps. ``pairs_per_step``: global batch x sources.
+    predicts now, not its silent first steps. ``pairs_per_step``: global batch x sources;
+    ``pairs_per_replica``: the pairs one replica's spread is over (default: all of them).
+
+    Also the rotation's spread over each step's pairs (:data:`SPREAD_FIELD`), to tell a pose
+    head that answers every pair alike (:meth:`motion_warning`).
     """
 
     FIELDS = ("rotation_x_ms", "rotation_y_ms", "rotation_x_informative",
               "rotation_y_informative")
+    SPREAD_FIELD = "rotation_spread_ms"
 
-    def __init__(self, window_steps: int, pairs_per_step: int, width: int, height: int):
+    def __init__(self, window_steps: int, pairs_per_step: int, width: int, height: int,
+                 pairs_per_replica: int | None = None):
         if window_steps < 1:
             raise ValueError(f"train.observability_window must be >= 1, got {window_steps}")
         self.window, self.pairs_per_step = int(window_steps), int(pairs_per_step)
+        self.pairs_per_replica = int(pairs_per_step if pairs_per_replica is None
+                                     else pairs_per_replica)
         self.width, self.height = int(width), int(height)
-        self.values = dict.fromkeys(self.FIELDS, 0.0)
+        self.values = dict.fromkeys(self.FIELDS + (self.SPREAD_FIELD,), 0.0)
         self.steps = 0
+        self.spread_steps = 0    # steps the spread is over (0 for a run resumed from a log
+                                 # that predates it)
 
     def update(self, step: int, stats: dict[str, float]) -> None:
-        """``stats``: this step's values of :attr:`FIELDS` (the train step's terms)."""
+        """``stats``: this step's values of :attr:`FIELDS` and, optionally, of
+        :data:`SPREAD_FIELD` (the train step's terms)."""
         self.steps = int(step)
         k = min(max(self.steps, 1), self.window)
         for name in self.FIELDS:
             self.values[name] += (float(stats[name]) - self.values[name]) / k
+        if self.SPREAD_FIELD in stats:
+            self.spread_steps += 1
+            k = min(self.spread_steps, self.window)
+            self.values[self.SPREAD_FIELD] += (
+                float(stats[self.SPREAD_FIELD]) - self.values[self.SPREAD_FIELD]) / k
+
+    def motion_warning(self) -> str | None:
+        """A warning when, over a full window, the predicted rotation was the same for every
+        pair of a step (needs >= 2 pairs per replica to be measurable)."""
+        if self.pairs_per_replica < 2 or self.spread_steps < self.window:
+            return None
+        spread = math.sqrt(max(self.values[self.SPREAD_FIELD], 0.0))
+        if spread >= COLLAPSED_SPREAD_RAD:
+            return None
+        return (f"the pose head predicted the same rotation for every pair (spread "
+                f"{spread:.1e} rad over the last {self.window} steps): its motion code has "
+                "collapsed to a constant, so this run learns neither egomotion nor intrinsics "
+                "(results/motion_code_collapse/README.md: try a slower encoder early, e.g. "
+                "train.lr_multipliers={encoder: 0.3} with train.lr_multiplier_steps="
+                "{encoder: 600}).")
 
     def n_pairs(self) -> int:
         return min(self.steps, self.window) * self.pairs_per_step
@@ -213,14 +250,16 @@ class SelfDiagnosis:
             rec[f"bound_{name}_px"] = finite(rep[name]["bound_px"])
             rec[f"bound_{name}_rel"] = finite(rep[name]["relative_bound"])
             rec[f"verdict_{name}"] = rep[name]["verdict"]
+        rec["motion_collapsed"] = self.motion_warning() is not None
         return rec
 
     def restore(self, record: dict[str, Any], step: int) -> None:
         """Continue from the last ``metrics.jsonl`` record of a resumed run."""
-        for name in self.FIELDS:
+        for name in self.values:
             if f"{name}_recent" in record:
                 self.values[name] = float(record[f"{name}_recent"])
         self.steps = int(step)
+        self.spread_steps = int(step) if f"{self.SPREAD_FIELD}_recent" in record else 0
 
 
 def jsonable(value: Any) -> Any:
@@ -244,8 +283,9 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
                  f" (bound {p['relative_bound']:.0%})" if p.get("relative_bound") is not None
                  and math.isfinite(p["relative_bound"]) and name in ("fx", "fy") else "")
                  for name, p in params.items())]
-    if report.get("warning"):
-        lines.append("WARNING: " + report["warning"])
+    for key in ("warning", "motion_warning"):
+        if report.get(key):
+            lines.append("WARNING: " + report[key])
     return lines
 
 

@@ -78,6 +78,30 @@ def test_self_diagnosis_running_mean_and_restore():
         obs.SelfDiagnosis(0, 4, W, H)
 
 
+def _feed(d, steps, spread_rad, first=1):
+    for step in range(first, first + steps):
+        d.update(step, {**dict.fromkeys(obs.SelfDiagnosis.FIELDS, 0.0),
+                        obs.SelfDiagnosis.SPREAD_FIELD: spread_rad ** 2})
+
+
+def test_a_pose_head_that_answers_every_pair_alike_is_reported_after_a_full_window():
+    d = obs.SelfDiagnosis(window_steps=10, pairs_per_step=4, width=W, height=H)
+    _feed(d, 9, 1e-11)
+    assert d.motion_warning() is None                      # not a full window yet
+    _feed(d, 1, 1e-11, first=10)
+    assert "same rotation for every pair" in d.motion_warning()
+    assert d.record(K)["motion_collapsed"] is True
+    _feed(d, 30, 1.5e-3, first=11)                         # the head wakes up
+    assert d.motion_warning() is None and d.record(K)["motion_collapsed"] is False
+    # One pair per replica has no spread to measure; a log without the field restarts it.
+    single = obs.SelfDiagnosis(10, 2, W, H, pairs_per_replica=1)
+    _feed(single, 20, 0.0)
+    assert single.motion_warning() is None
+    old = obs.SelfDiagnosis(10, 4, W, H)
+    old.restore({"rotation_y_ms_recent": 1e-4}, 500)
+    assert old.motion_warning() is None and old.spread_steps == 0
+
+
 def test_self_diagnosis_with_no_rotation_logs_none_not_infinity():
     d = obs.SelfDiagnosis(window_steps=5, pairs_per_step=2, width=W, height=H)
     d.update(1, dict.fromkeys(obs.SelfDiagnosis.FIELDS, 0.0))

@@ -75,6 +75,10 @@ def test_short_run_writes_config_metrics_checkpoints(synthetic_root, tmp_path):
     assert report["parameters"]["fx"]["verdict"] == observability.NOT_DETERMINED
     assert report["parameters"]["fx"]["n_pairs"] == 5 * cfg.train.batch_size * len(
         cfg.data.src_offsets)
+    # A fresh pose head answers different pairs differently; the collapse check waits for a
+    # full window anyway.
+    assert all(r["rotation_spread_ms_recent"] > 0 and not r["motion_collapsed"] for r in records)
+    assert report["motion_warning"] is None
 
 
 @pytest.mark.slow   # 13-58 s here: make test stays within 8 min; make test-all runs it

@@ -23,7 +23,8 @@ def _motion_stats(outputs, height, width) -> dict[str, tf.Tensor]:
 
     Also what the self-diagnosis of the intrinsics (:mod:`st_monodepth.observability`)
     accumulates: the mean square of the pitch (r_x) and yaw (r_y), and the fraction of pairs
-    whose own pitch / yaw is informative for fy / fx at the predicted focal lengths."""
+    whose own pitch / yaw is informative for fy / fx at the predicted focal lengths, and the
+    rotation's spread over the pairs."""
     rot = tf.reshape(tf.cast(outputs["rotation"], tf.float32), [-1, 3])
     trans = tf.cast(outputs["translation"], tf.float32)
     intr = tf.reshape(tf.cast(outputs["intrinsics"], tf.float32), [-1, 4])
@@ -36,7 +37,10 @@ def _motion_stats(outputs, height, width) -> dict[str, tf.Tensor]:
             "rotation_x_ms": tf.reduce_mean(rot[:, 0] ** 2),
             "rotation_y_ms": tf.reduce_mean(rot[:, 1] ** 2),
             "rotation_x_informative": informative(rot[:, 0], intr[:, 1], h),
-            "rotation_y_informative": informative(rot[:, 1], intr[:, 0], w)}
+            "rotation_y_informative": informative(rot[:, 1], intr[:, 0], w),
+            # Variance over the pairs (mean of the three axes): 0 when the pose head answers
+            # every pair alike, which is what a collapsed motion code does.
+            "rotation_spread_ms": tf.reduce_mean(tf.math.reduce_variance(rot, axis=0))}
 
 
 class TrainStep:

@@ -148,9 +148,11 @@ class Trainer:
         self.metrics_path = self.run.metrics
         self.val_path = self.run.val_metrics
         self.observability_path = self.run.observability
+        pairs = cfg.train.batch_size * len(cfg.data.src_offsets)
         self.diagnosis = observability.SelfDiagnosis(
-            cfg.train.observability_window, cfg.train.batch_size * len(cfg.data.src_offsets),
-            cfg.data.width, cfg.data.height)
+            cfg.train.observability_window, pairs, cfg.data.width, cfg.data.height,
+            pairs_per_replica=pairs // self.strategy.num_replicas_in_sync)
+        self._motion_warned = False
         self._stop_signal: int | None = None
 
     # -- checkpoints ---------------------------------------------------------------------------
@@ -261,8 +263,12 @@ class Trainer:
                 self.step_var.assign(step)
                 intr_np = intr.numpy()
                 self._update_ema(intr_np, step)
-                self.diagnosis.update(step, {k: float(terms[k].numpy())
-                                             for k in observability.SelfDiagnosis.FIELDS})
+                self.diagnosis.update(step, {
+                    k: float(terms[k].numpy()) for k in observability.SelfDiagnosis.FIELDS
+                    + (observability.SelfDiagnosis.SPREAD_FIELD,)})
+                if chief and not self._motion_warned and self.diagnosis.motion_warning():
+                    _warn(f"step {step}: " + self.diagnosis.motion_warning())
+                    self._motion_warned = True
                 if chief and (step % cfg.train.log_every == 0 or step == total):
                     record = self._record(step, terms, intr_np, batch, tw, time.perf_counter() - t0)
                     append_jsonl(log_file, record, self.metrics_path)
@@ -330,7 +336,8 @@ class Trainer:
                   "resolution": [self.cfg.data.width, self.cfg.data.height],
                   "source": source, "thresholds": observability.THRESHOLDS_TEXT,
                   "parameters": params,
-                  "warning": observability.metric_scale_warning(params)}
+                  "warning": observability.metric_scale_warning(params),
+                  "motion_warning": self.diagnosis.motion_warning()}
         atomic_write_text(self.observability_path,
                           json.dumps(observability.jsonable(report), indent=2))
         return report
