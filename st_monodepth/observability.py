@@ -34,6 +34,7 @@ yaw and ``r_x`` the pitch).
 """
 from __future__ import annotations
 
+import collections
 import math
 from typing import Any, Sequence
 
@@ -182,7 +183,9 @@ class SelfDiagnosis:
     ``pairs_per_replica``: the pairs one replica's spread is over (default: all of them).
 
     Also the rotation's spread over each step's pairs (:data:`SPREAD_FIELD`), to tell a pose
-    head that answers every pair alike (:meth:`motion_warning`).
+    head that answers every pair alike (:meth:`motion_warning`). That test takes the largest
+    spread of the last ``window_steps`` steps, not a running mean: a mean of the variance
+    remembers the first steps' random answers for thousands of steps.
     """
 
     FIELDS = ("rotation_x_ms", "rotation_y_ms", "rotation_x_informative",
@@ -197,10 +200,10 @@ class SelfDiagnosis:
         self.pairs_per_replica = int(pairs_per_step if pairs_per_replica is None
                                      else pairs_per_replica)
         self.width, self.height = int(width), int(height)
-        self.values = dict.fromkeys(self.FIELDS + (self.SPREAD_FIELD,), 0.0)
+        self.values = dict.fromkeys(self.FIELDS, 0.0)
         self.steps = 0
-        self.spread_steps = 0    # steps the spread is over (0 for a run resumed from a log
-                                 # that predates it)
+        # This window's per-step spreads (variance, rad²); a resumed run starts it again.
+        self.spreads: collections.deque[float] = collections.deque(maxlen=self.window)
 
     def update(self, step: int, stats: dict[str, float]) -> None:
         """``stats``: this step's values of :attr:`FIELDS` and, optionally, of
@@ -210,21 +213,23 @@ class SelfDiagnosis:
         for name in self.FIELDS:
             self.values[name] += (float(stats[name]) - self.values[name]) / k
         if self.SPREAD_FIELD in stats:
-            self.spread_steps += 1
-            k = min(self.spread_steps, self.window)
-            self.values[self.SPREAD_FIELD] += (
-                float(stats[self.SPREAD_FIELD]) - self.values[self.SPREAD_FIELD]) / k
+            self.spreads.append(float(stats[self.SPREAD_FIELD]))
+
+    def max_spread_rad(self) -> float | None:
+        """The largest RMS rotation spread over a step's pairs in the window (rad); None
+        before the first step."""
+        return math.sqrt(max(max(self.spreads), 0.0)) if self.spreads else None
 
     def motion_warning(self) -> str | None:
         """A warning when, over a full window, the predicted rotation was the same for every
         pair of a step (needs >= 2 pairs per replica to be measurable)."""
-        if self.pairs_per_replica < 2 or self.spread_steps < self.window:
+        if self.pairs_per_replica < 2 or len(self.spreads) < self.window:
             return None
-        spread = math.sqrt(max(self.values[self.SPREAD_FIELD], 0.0))
+        spread = self.max_spread_rad()
         if spread >= COLLAPSED_SPREAD_RAD:
             return None
-        return (f"the pose head predicted the same rotation for every pair (spread "
-                f"{spread:.1e} rad over the last {self.window} steps): its motion code has "
+        return (f"the pose head predicted the same rotation for every pair (at most "
+                f"{spread:.1e} rad apart over the last {self.window} steps): its motion code has "
                 "collapsed to a constant, so this run learns neither egomotion nor intrinsics "
                 "(results/motion_code_collapse/README.md: try a slower encoder early, e.g. "
                 "train.lr_multipliers={encoder: 0.3} with train.lr_multiplier_steps="
@@ -250,16 +255,17 @@ class SelfDiagnosis:
             rec[f"bound_{name}_px"] = finite(rep[name]["bound_px"])
             rec[f"bound_{name}_rel"] = finite(rep[name]["relative_bound"])
             rec[f"verdict_{name}"] = rep[name]["verdict"]
+        rec["rotation_spread_max"] = self.max_spread_rad()
         rec["motion_collapsed"] = self.motion_warning() is not None
         return rec
 
     def restore(self, record: dict[str, Any], step: int) -> None:
         """Continue from the last ``metrics.jsonl`` record of a resumed run."""
-        for name in self.values:
+        for name in self.FIELDS:
             if f"{name}_recent" in record:
                 self.values[name] = float(record[f"{name}_recent"])
         self.steps = int(step)
-        self.spread_steps = int(step) if f"{self.SPREAD_FIELD}_recent" in record else 0
+        self.spreads.clear()
 
 
 def jsonable(value: Any) -> Any:

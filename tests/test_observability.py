@@ -91,15 +91,17 @@ def test_a_pose_head_that_answers_every_pair_alike_is_reported_after_a_full_wind
     _feed(d, 1, 1e-11, first=10)
     assert "same rotation for every pair" in d.motion_warning()
     assert d.record(K)["motion_collapsed"] is True
-    _feed(d, 30, 1.5e-3, first=11)                         # the head wakes up
+    _feed(d, 1, 1.5e-3, first=11)                          # one step of a waking head
     assert d.motion_warning() is None and d.record(K)["motion_collapsed"] is False
+    assert d.record(K)["rotation_spread_max"] == pytest.approx(1.5e-3)
+    _feed(d, 10, 1e-11, first=12)                          # its window is past
+    assert d.motion_warning() is not None
     # One pair per replica has no spread to measure; a log without the field restarts it.
     single = obs.SelfDiagnosis(10, 2, W, H, pairs_per_replica=1)
     _feed(single, 20, 0.0)
     assert single.motion_warning() is None
-    old = obs.SelfDiagnosis(10, 4, W, H)
-    old.restore({"rotation_y_ms_recent": 1e-4}, 500)
-    assert old.motion_warning() is None and old.spread_steps == 0
+    d.restore(d.record(K), 21)                             # a resumed run counts again
+    assert d.motion_warning() is None and d.max_spread_rad() is None
 
 
 def test_self_diagnosis_with_no_rotation_logs_none_not_infinity():

@@ -77,7 +77,7 @@ def test_short_run_writes_config_metrics_checkpoints(synthetic_root, tmp_path):
         cfg.data.src_offsets)
     # A fresh pose head answers different pairs differently; the collapse check waits for a
     # full window anyway.
-    assert all(r["rotation_spread_ms_recent"] > 0 and not r["motion_collapsed"] for r in records)
+    assert all(r["rotation_spread_max"] > 0 and not r["motion_collapsed"] for r in records)
     assert report["motion_warning"] is None
 
 
