@@ -57,10 +57,12 @@ WEAKLY_BELOW = 1.5
 MIN_INFORMATIVE_PAIRS = {DETERMINED: 100, WEAKLY_DETERMINED: 10}
 
 # RMS spread of the predicted rotation over a step's pairs below which the pose head answers
-# every pair alike. Measured on batches of 4 test pairs of the make intrinsics-recovery runs
-# (results/motion_code_collapse): 8e-12 rad on the narrow camera, whose motion code had
-# collapsed to a constant; 1.5e-3 / 2.3e-3 rad on the KITTI-like / wide ones that learned.
-COLLAPSED_SPREAD_RAD = 1e-6
+# every pair alike (the largest of a window's steps must stay below it). In training, cpu
+# preset, batches of 4 pairs (results/motion_code_collapse): the narrow camera, whose motion
+# code collapsed, 3e-7 rad by step 250 and 1e-9 by 450; the wide camera, which learned, dips
+# to 2.9e-6 near step 300 before its pose head wakes (1.7e-2 at 700). After training, on test
+# pairs: 8e-12 (narrow) against 1.5e-3 / 2.3e-3 rad (KITTI-like / wide).
+COLLAPSED_SPREAD_RAD = 1e-8
 
 # Which focal length and rotation axis each parameter's verdict rests on: (focal, axis index
 # in the axis-angle vector, image size it is divided by).
@@ -231,9 +233,9 @@ class SelfDiagnosis:
         return (f"the pose head predicted the same rotation for every pair (at most "
                 f"{spread:.1e} rad apart over the last {self.window} steps): its motion code has "
                 "collapsed to a constant, so this run learns neither egomotion nor intrinsics "
-                "(results/motion_code_collapse/README.md: try a slower encoder early, e.g. "
-                "train.lr_multipliers={encoder: 0.3} with train.lr_multiplier_steps="
-                "{encoder: 600}).")
+                "(results/motion_code_collapse/README.md: a slower encoder, e.g. "
+                "train.lr_multipliers={encoder: 0.3, intrinsics: 30.0} with the cpu preset, "
+                "kept the narrow camera's pose head alive).")
 
     def n_pairs(self) -> int:
         return min(self.steps, self.window) * self.pairs_per_step
