@@ -30,9 +30,9 @@ Precision = Literal["auto", "float32", "mixed_bfloat16"]
 OnNonFinite = Literal["stop", "skip"]
 Strategy = Literal["default", "mirrored", "multiworker"]
 # The model's parameter groups (``STMonoDepth.parameter_groups``): the keys of
-# train.lr_multipliers, lr_multiplier_steps, lr_start_steps and group_beta_1. "motion_code" (the combined arch's
-# optional 1x1 conv shared by the three FC groups) and "pose_cnn" (separate) exist only when
-# the model has them.
+# train.lr_multipliers, lr_multiplier_steps, lr_start_steps and group_beta_1. "motion_code"
+# (the combined arch's optional 1x1 conv shared by the three FC groups) and "pose_cnn"
+# (separate) exist only when the model has them.
 ParameterGroup = Literal["encoder", "decoder", "pose_cnn", "motion_code", "translation",
                          "rotation", "intrinsics"]
 ARCHS: tuple[str, ...] = get_args(Arch)
@@ -149,8 +149,8 @@ class TrainConfig:
     lr_multipliers: dict[ParameterGroup, float] = field(default_factory=dict)
     # Steps during which a group's multiplier holds (missing groups: all steps); after them
     # the group learns at 1x. E.g. {encoder: 600} with lr_multipliers {encoder: 0.3}: a slow
-    # encoder early keeps the bottleneck the FC groups read from shrinking to a constant
-    # (results/motion_code_collapse), then full speed for depth.
+    # encoder only until the intrinsics start (measured on the demo's data in
+    # results/motion_code_collapse; it kept neither x0.3's depth nor the preset's trajectory).
     lr_multiplier_steps: dict[ParameterGroup, int] = field(default_factory=dict)
     # Steps during which a group is frozen (learning rate 0), e.g. {intrinsics: 800}: the
     # intrinsics only get a useful gradient once the pose head predicts rotation, and drift
