@@ -283,6 +283,12 @@ def jsonable(value: Any) -> Any:
     return value
 
 
+def report_warnings(report: dict[str, Any]) -> list[str]:
+    """The warnings of an ``observability.json`` report: metric scale on an undetermined fx,
+    and a pose head that answered every pair alike."""
+    return [report[key] for key in ("warning", "motion_warning") if report.get(key)]
+
+
 def summary_lines(report: dict[str, Any]) -> list[str]:
     """Human-readable lines for an ``observability.json`` report (train/infer CLIs)."""
     params = report.get("parameters", {})
@@ -291,10 +297,7 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
                  f" (bound {p['relative_bound']:.0%})" if p.get("relative_bound") is not None
                  and math.isfinite(p["relative_bound"]) and name in ("fx", "fy") else "")
                  for name, p in params.items())]
-    for key in ("warning", "motion_warning"):
-        if report.get(key):
-            lines.append("WARNING: " + report[key])
-    return lines
+    return lines + ["WARNING: " + w for w in report_warnings(report)]
 
 
 def unknown_observability(mode: str = "learned") -> dict[str, Any]:

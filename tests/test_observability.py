@@ -104,6 +104,15 @@ def test_a_pose_head_that_answers_every_pair_alike_is_reported_after_a_full_wind
     assert d.motion_warning() is None and d.max_spread_rad() is None
 
 
+def test_a_reports_warnings_are_listed_and_summarised():
+    report = {"intrinsics_mode": "learned", "parameters": {}, "warning": "fx is not determined",
+              "motion_warning": "the pose head predicted the same rotation for every pair"}
+    assert obs.report_warnings(report) == [report["warning"], report["motion_warning"]]
+    warned = obs.report_warnings(report)
+    assert obs.summary_lines(report)[1:] == ["WARNING: " + w for w in warned]
+    assert obs.report_warnings({"warning": None}) == []   # reports that predate motion_warning
+
+
 def test_self_diagnosis_with_no_rotation_logs_none_not_infinity():
     d = obs.SelfDiagnosis(window_steps=5, pairs_per_step=2, width=W, height=H)
     d.update(1, dict.fromkeys(obs.SelfDiagnosis.FIELDS, 0.0))

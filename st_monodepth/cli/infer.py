@@ -39,8 +39,9 @@ def main(argv=None):
         msg += "; mean intrinsics"
     msg += f" fx={k['fx']:.1f} fy={k['fy']:.1f} x0={k['x0']:.1f} y0={k['y0']:.1f} px"
     print(msg, file=sys.stdout)
-    if s.get("metric_scale_warning"):
-        print(f"WARNING: {s['metric_scale_warning']}", file=sys.stderr)
+    from st_monodepth.observability import report_warnings
+    for warning in report_warnings(s["observability"]):
+        print(f"WARNING: {warning}", file=sys.stderr)
 
 
 if __name__ == "__main__":
