@@ -1,5 +1,6 @@
-# Predicted yaw (inference mode, the training run's latest checkpoint) on 48 (t, t-1) pairs
-# of the first test drive against the ground truth: spread, correlation, slope; and t_z.
+# Predicted rotation (inference mode, the training run's latest checkpoint) on 48 (t, t-1) pairs
+# of the first test drive against the ground truth: yaw spread, correlation, slope; t_z; the
+# per-axis RMSE.
 #   .venv/bin/python results/motion_code_collapse/yaw_vs_truth.py RUN_DIR CAMERA
 import sys, numpy as np, cv2
 from first_test_pairs import motion_on_test_pairs
@@ -7,3 +8,4 @@ out, rel = motion_on_test_pairs(sys.argv[1], sys.argv[2])
 gi = np.array([cv2.Rodrigues(r[:3, :3])[0][:, 0] for r in rel])
 R = out['rotation']; T = out['translation']
 print('pred r_y std %.4f gt r_y std %.4f corr %.2f slope %.2f | t_z mean %.3f std %.3f' % (R[:,1].std(), gi[:,1].std(), np.corrcoef(R[:,1], gi[:,1])[0,1], np.polyfit(gi[:,1], R[:,1], 1)[0], T[:,2].mean(), T[:,2].std()))
+print('per-pair RMSE (r_x, r_y, r_z) %s rad; pred std %s, gt std %s' % (np.sqrt(((R - gi) ** 2).mean(0)).round(4), R.std(0).round(4), gi.std(0).round(4)))
