@@ -193,6 +193,7 @@ class SelfDiagnosis:
     FIELDS = ("rotation_x_ms", "rotation_y_ms", "rotation_x_informative",
               "rotation_y_informative")
     SPREAD_FIELD = "rotation_spread_ms"
+    STEP_FIELDS = FIELDS + (SPREAD_FIELD,)      # what :meth:`update` reads from a train step
 
     def __init__(self, window_steps: int, pairs_per_step: int, width: int, height: int,
                  pairs_per_replica: int | None = None):
@@ -222,14 +223,17 @@ class SelfDiagnosis:
         before the first step."""
         return math.sqrt(max(max(self.spreads), 0.0)) if self.spreads else None
 
+    def motion_collapsed(self) -> bool:
+        """Whether, over a full window, the predicted rotation was the same for every pair of
+        a step (needs >= 2 pairs per replica to be measurable)."""
+        return (self.pairs_per_replica >= 2 and len(self.spreads) == self.window
+                and self.max_spread_rad() < COLLAPSED_SPREAD_RAD)
+
     def motion_warning(self) -> str | None:
-        """A warning when, over a full window, the predicted rotation was the same for every
-        pair of a step (needs >= 2 pairs per replica to be measurable)."""
-        if self.pairs_per_replica < 2 or len(self.spreads) < self.window:
+        """The warning text when :meth:`motion_collapsed`, else None."""
+        if not self.motion_collapsed():
             return None
         spread = self.max_spread_rad()
-        if spread >= COLLAPSED_SPREAD_RAD:
-            return None
         return (f"the pose head predicted the same rotation for every pair (at most "
                 f"{spread:.1e} rad apart over the last {self.window} steps): its motion code has "
                 "collapsed to a constant, so this run learns neither egomotion nor intrinsics "
@@ -258,7 +262,7 @@ class SelfDiagnosis:
             rec[f"bound_{name}_rel"] = finite(rep[name]["relative_bound"])
             rec[f"verdict_{name}"] = rep[name]["verdict"]
         rec["rotation_spread_max"] = self.max_spread_rad()
-        rec["motion_collapsed"] = self.motion_warning() is not None
+        rec["motion_collapsed"] = self.motion_collapsed()
         return rec
 
     def restore(self, record: dict[str, Any], step: int) -> None:

@@ -263,10 +263,9 @@ class Trainer:
                 self.step_var.assign(step)
                 intr_np = intr.numpy()
                 self._update_ema(intr_np, step)
-                self.diagnosis.update(step, {
-                    k: float(terms[k].numpy()) for k in observability.SelfDiagnosis.FIELDS
-                    + (observability.SelfDiagnosis.SPREAD_FIELD,)})
-                if chief and not self._motion_warned and self.diagnosis.motion_warning():
+                self.diagnosis.update(step, {k: float(terms[k].numpy())
+                                             for k in observability.SelfDiagnosis.STEP_FIELDS})
+                if chief and not self._motion_warned and self.diagnosis.motion_collapsed():
                     _warn(f"step {step}: " + self.diagnosis.motion_warning())
                     self._motion_warned = True
                 if chief and (step % cfg.train.log_every == 0 or step == total):
