@@ -84,10 +84,12 @@ def ssim(x, y, c1: float = SSIM_C1, c2: float = SSIM_C2) -> tf.Tensor:
     """
     x = tf.convert_to_tensor(x)
     y = tf.cast(y, x.dtype)
-    # Two pooling calls: statistics of x alone are typically constants (the target image), so
-    # keeping them apart spares their share of the (expensive) pad and pool backward passes.
-    mu_x, e_xx = tf.split(_box3(tf.concat([x, x * x], -1)), 2, axis=-1)
-    mu_y, e_yy, e_xy = tf.split(_box3(tf.concat([y, y * y, x * y], -1)), 3, axis=-1)
+    # One pooling call per statistic, on the images' own C channels: concatenating them to 6
+    # and 9 channels and splitting again made the step's SSIM 2.2x slower (strided copies on a
+    # short inner axis). Statistics of x alone are typically constants (the target image), so
+    # their pools have no backward pass.
+    mu_x, mu_y = _box3(x), _box3(y)
+    e_xx, e_yy, e_xy = _box3(x * x), _box3(y * y), _box3(x * y)
     sigma_x = e_xx - mu_x * mu_x
     sigma_y = e_yy - mu_y * mu_y
     sigma_xy = e_xy - mu_x * mu_y
