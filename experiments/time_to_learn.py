@@ -1,14 +1,20 @@
 #!/usr/bin/env python3
-"""Intrinsics against training wall time, for one or more runs (issue: time to learn).
+"""Intrinsics and depth error against training wall time, for one or more runs (issue: time
+to learn).
 
     python experiments/time_to_learn.py --run LABEL=RUN_DIR [--run LABEL=RUN_DIR ...] \\
-        --out results/time_to_learn.png [--json results/time_to_learn.json]
+        --out results/time_to_learn.png [--json results/time_to_learn.json] \\
+        [--depth-data data/synthetic_cpu]
 
 For each run it reads ``RUN/metrics.jsonl`` and plots the relative error of fx and x0 against
 the ground truth the pipeline logs next to them (never used by the loss): the running mean
-that export stores (``*_ema``), and the per-step batch mean faintly behind it. The JSON holds
-the same curves and, per run, the first step (and minute) from which the running mean stays
-within 3 % and 5 %.
+that export stores (``*_ema``), and the per-step batch mean faintly behind it. With
+``--depth-data`` (a synthetic dataset folder: ``raw/``, ``splits/``) every checkpoint kept in
+``RUN/checkpoints`` is also scored on that dataset's held-out test drives (metric Abs Rel, no
+median scaling, as a multiple of the Train Set Mean baseline's), placed at the wall time the
+run had reached at that step; train with ``train.checkpoint_every`` small and
+``train.keep_checkpoints`` large enough to keep them all. The JSON holds the same curves and,
+per run, the first step (and minute) from which the running mean stays within 3 % and 5 %.
 """
 from __future__ import annotations
 
@@ -27,6 +33,8 @@ def parse_args(argv=None):
     p.add_argument("--run", action="append", required=True, metavar="LABEL=RUN_DIR")
     p.add_argument("--out", required=True, help="PNG to write")
     p.add_argument("--json", help="curves and convergence steps as JSON")
+    p.add_argument("--depth-data", metavar="DATASET",
+                   help="synthetic dataset folder whose test drives score each kept checkpoint")
     p.add_argument("--x", choices=("minutes", "step"), default="minutes",
                    help="x axis: training wall time (only comparable between runs that had the "
                         "machine to themselves) or training step")
@@ -52,6 +60,44 @@ def curves(run_dir: Path) -> dict:
     return out
 
 
+def minutes_at(records: list[dict], step: int) -> float:
+    """Training minutes logged at ``step`` (the last logged step at or before it)."""
+    before = [r for r in records if r["step"] <= step]
+    if not before:
+        raise ValueError(f"no logged step at or before {step}")
+    return before[-1]["time_s"] / 60
+
+
+def depth_curve(run_dir: Path, dataset: Path, baseline_abs_rel: float) -> dict:
+    """Metric Abs Rel of every kept checkpoint of ``run_dir`` on ``dataset``'s test drives."""
+    import keras
+    from st_monodepth.checkpoints import checkpoint_prefixes
+    from st_monodepth.data import kitti
+    from st_monodepth.evaluation import protocols
+    from st_monodepth.export import load_predictor
+    from st_monodepth.rundir import RunDir, read_jsonl
+    run = RunDir(run_dir)
+    prefixes = checkpoint_prefixes(run.checkpoints)
+    if not prefixes:
+        raise ValueError(f"{run.checkpoints} has no checkpoints to score")
+    records = [r for r in read_jsonl(run.metrics) if "time_s" in r]
+    test = kitti.read_split(dataset / "splits" / "test_files.txt")
+    out = {"baseline_abs_rel": baseline_abs_rel, "step": [], "minutes": [], "abs_rel": [],
+           "abs_rel_over_baseline": []}
+    for prefix in prefixes:
+        step = int(prefix.rsplit("-", 1)[-1])
+        predictor, meta = load_predictor(run=run_dir, checkpoint=prefix)
+        abs_rel = protocols.evaluate_depth(predictor, meta, dataset / "raw", test)["abs_rel"]
+        out["step"].append(step)
+        out["minutes"].append(minutes_at(records, step))
+        out["abs_rel"].append(abs_rel)
+        out["abs_rel_over_baseline"].append(abs_rel / baseline_abs_rel)
+        print(f"{run_dir} step {step}: Abs Rel {abs_rel:.3f} "
+              f"({abs_rel / baseline_abs_rel:.2f}x the baseline)", flush=True)
+        keras.backend.clear_session()   # one model per checkpoint would otherwise pile up
+    return out
+
+
 def main(argv=None):
     args = parse_args(argv)
     runs = {}
@@ -60,8 +106,30 @@ def main(argv=None):
             raise SystemExit(f"--run {item!r}: expected LABEL=RUN_DIR")
         label, path = item.split("=", 1)
         runs[label] = curves(Path(path))
+    panels = list(NAMES)
+    if args.depth_data:
+        from st_monodepth.data import kitti
+        dataset = Path(args.depth_data)
+        splits = dataset / "splits"
+        baseline = C.train_mean_row(dataset, kitti.read_split(splits / "train_files.txt"),
+                                    kitti.read_split(splits / "test_files.txt"))["abs_rel"]
+        for item in args.run:
+            label, path = item.split("=", 1)
+            runs[label]["depth"] = depth_curve(Path(path), dataset, baseline)
+        panels.append("depth")
     plt = C.setup_matplotlib()
-    fig, axes = plt.subplots(1, len(NAMES), figsize=(10, 3.6), sharex=True)
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.6), sharex=True)
+    if "depth" in panels:
+        ax = axes[-1]
+        for label, c in runs.items():
+            d = c["depth"]
+            ax.plot(d["minutes"] if args.x == "minutes" else d["step"],
+                    d["abs_rel_over_baseline"], marker="o", label=label)
+        ax.axhline(0.35, color="k", linestyle=":", linewidth=0.8)
+        ax.set_xlabel("training wall time (min)" if args.x == "minutes" else "training step")
+        ax.set_ylabel("depth Abs Rel / Train Set Mean's")
+        ax.set_title("held-out depth, metric (checkpoints)", fontsize=9)
+        ax.legend(fontsize=8)
     for ax, n in zip(axes, NAMES):
         for label, c in runs.items():
             x = c["minutes"] if args.x == "minutes" else c["step"]

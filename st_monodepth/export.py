@@ -334,18 +334,22 @@ def read_observability(run_dir: str | os.PathLike, mode: str = "learned") -> dic
                          "it to export without a verdict") from e
 
 
-def load_predictor(run: str | os.PathLike | None = None, model: str | os.PathLike | None = None):
+def load_predictor(run: str | os.PathLike | None = None, model: str | os.PathLike | None = None,
+                   checkpoint: str | None = None):
     """Something with the exported ``depth`` / ``motion`` interface.
 
-    ``run``: an in-process module built from a training run (same code path as the export);
+    ``run``: an in-process module built from a training run (same code path as the export),
+    from its newest good checkpoint or from ``checkpoint`` (a prefix in ``RUN/checkpoints``);
     ``model``: a SavedModel directory written by :func:`export_saved_model`. Exactly one.
     Also returns the metadata dict (baseline, training size, learned intrinsics).
     """
     if (run is None) == (model is None):
         raise ValueError("give exactly one of a training run (--run) or a SavedModel (--model)")
+    if checkpoint is not None and run is None:
+        raise ValueError("a checkpoint belongs to a training run: give run= with it")
     if run is not None:
         from .training import load_trained_model
-        net, cfg, intr = load_trained_model(run)
+        net, cfg, intr = load_trained_model(run, checkpoint)
         baseline = RunDir(run).baseline_m()
         module = DepthMotionModule(net, baseline, intr, cfg.data.height, cfg.data.width,
                                    read_observability(run, cfg.model.intrinsics))

@@ -415,6 +415,33 @@ def test_figures_smoke(tiny_data, workspace, capsys):
                                  3)[1, 1] == pytest.approx(2.0)    # the nearest point wins
 
 
+def test_time_to_learn_scores_every_kept_checkpoint_at_its_wall_time(tiny_data, tmp_path,
+                                                                     capsys):
+    from st_monodepth.config import Config
+    from st_monodepth.rundir import read_jsonl
+    cfg = Config.load("cpu").override(TINY_SET + ["train.steps=4", "train.checkpoint_every=2",
+                                                  "train.keep_checkpoints=5"])
+    run = tmp_path / "run"
+    C.train_or_reuse(run, cfg, tiny_data / "raw", tiny_data / "splits" / "train_files.txt",
+                     log=None)
+    ttl = script("time_to_learn")
+    png, js = tmp_path / "ttl.png", tmp_path / "ttl.json"
+    assert ttl.main(["--run", f"tiny={run}", "--out", str(png), "--json", str(js),
+                     "--depth-data", str(tiny_data)]) == 0
+    assert "step 2: Abs Rel" in capsys.readouterr().out
+    depth = json.loads(js.read_text())["tiny"]["depth"]
+    assert depth["step"] == [2, 4]
+    times = {r["step"]: r["time_s"] / 60 for r in read_jsonl(run / "metrics.jsonl")
+             if "time_s" in r}
+    assert depth["minutes"] == [times[2], times[4]]
+    assert all(a > 0 for a in depth["abs_rel"])
+    assert depth["abs_rel_over_baseline"] == pytest.approx(
+        [a / depth["baseline_abs_rel"] for a in depth["abs_rel"]])
+    assert png.stat().st_size > 0
+    with pytest.raises(ValueError, match="no logged step"):
+        ttl.minutes_at([{"step": 3, "time_s": 1.0}], 2)
+
+
 def test_demo_reports_the_first_step_from_which_the_running_mean_stays_within_tolerance():
     gt = 100.0
     ema = [130.0, 110.0, 102.0, 104.0, 101.0, 99.0, 100.5]     # leaves the band once at 104
