@@ -276,7 +276,8 @@ def check_disk_full(work: Path, data: Path, quick: bool = False) -> dict:
             elif what == "checkpoint":
                 patch = _patched(tf.train.CheckpointManager, "save", _inject_tf_enospc)
             elif what == "metrics append":
-                patch = _patched(training, "append_jsonl", lambda f, record, path:
+                # Where the trainer looks it up (its own module), as kills.py patches it.
+                patch = _patched(training.trainer, "append_jsonl", lambda f, record, path:
                                  rundir.append_jsonl(_FullFile(f), record, path))
             else:
                 patch = _patched(export, "export_saved_model", _enospc)
