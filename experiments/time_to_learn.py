@@ -71,7 +71,7 @@ def minutes_at(records: list[dict], step: int) -> float:
 def depth_curve(run_dir: Path, dataset: Path, baseline_abs_rel: float) -> dict:
     """Metric Abs Rel of every kept checkpoint of ``run_dir`` on ``dataset``'s test drives."""
     import keras
-    from st_monodepth.checkpoints import checkpoint_prefixes
+    from st_monodepth.checkpoints import checkpoint_prefixes, checkpoint_step
     from st_monodepth.data import kitti
     from st_monodepth.evaluation import protocols
     from st_monodepth.export import load_predictor
@@ -85,7 +85,7 @@ def depth_curve(run_dir: Path, dataset: Path, baseline_abs_rel: float) -> dict:
     out = {"baseline_abs_rel": baseline_abs_rel, "step": [], "minutes": [], "abs_rel": [],
            "abs_rel_over_baseline": []}
     for prefix in prefixes:
-        step = int(prefix.rsplit("-", 1)[-1])
+        step = checkpoint_step(prefix)
         predictor, meta = load_predictor(run=run_dir, checkpoint=prefix)
         abs_rel = protocols.evaluate_depth(predictor, meta, dataset / "raw", test)["abs_rel"]
         out["step"].append(step)
@@ -100,12 +100,13 @@ def depth_curve(run_dir: Path, dataset: Path, baseline_abs_rel: float) -> dict:
 
 def main(argv=None):
     args = parse_args(argv)
-    runs = {}
+    runs, run_dirs = {}, {}
     for item in args.run:
         if "=" not in item:
             raise SystemExit(f"--run {item!r}: expected LABEL=RUN_DIR")
         label, path = item.split("=", 1)
-        runs[label] = curves(Path(path))
+        run_dirs[label] = Path(path)
+        runs[label] = curves(run_dirs[label])
     panels = list(NAMES)
     if args.depth_data:
         from st_monodepth.data import kitti
@@ -113,9 +114,8 @@ def main(argv=None):
         splits = dataset / "splits"
         baseline = C.train_mean_row(dataset, kitti.read_split(splits / "train_files.txt"),
                                     kitti.read_split(splits / "test_files.txt"))["abs_rel"]
-        for item in args.run:
-            label, path = item.split("=", 1)
-            runs[label]["depth"] = depth_curve(Path(path), dataset, baseline)
+        for label, run_dir in run_dirs.items():
+            runs[label]["depth"] = depth_curve(run_dir, dataset, baseline)
         panels.append("depth")
     plt = C.setup_matplotlib()
     fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.6), sharex=True)

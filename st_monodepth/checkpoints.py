@@ -32,6 +32,11 @@ def checkpoint_prefixes(directory: str | os.PathLike) -> list[str]:
     return [prefix for _, prefix in sorted(found)]
 
 
+def checkpoint_step(prefix: str | os.PathLike) -> int:
+    """The training step N of a ``PREFIX-N`` checkpoint prefix."""
+    return int(str(prefix).rsplit("-", 1)[-1])
+
+
 def has_checkpoint_files(directory: str | os.PathLike) -> bool:
     """True if anything checkpoint-like is there (even without an index), so that a folder
     whose checkpoints are all damaged is never mistaken for a fresh one."""

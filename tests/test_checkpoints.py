@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from st_monodepth.checkpoints import make_manager, restore_newest_good
+from st_monodepth.checkpoints import (checkpoint_prefixes, checkpoint_step, make_manager,
+                                      restore_newest_good)
 from st_monodepth.errors import CheckpointError
 
 
@@ -19,6 +20,13 @@ def _three_checkpoints(directory: Path):
         value.assign_add(tf.ones([1000]))
         manager.save(checkpoint_number=n)
     return ckpt, value
+
+
+def test_checkpoint_prefixes_are_oldest_first_with_their_steps(tmp_path):
+    _three_checkpoints(tmp_path)
+    prefixes = checkpoint_prefixes(tmp_path)
+    assert [checkpoint_step(p) for p in prefixes] == [1, 2, 3]
+    assert checkpoint_step(tmp_path / "ckpt-1800") == 1800
 
 
 def test_a_damaged_newest_checkpoint_falls_back_and_says_so(tmp_path):

@@ -58,9 +58,9 @@ def code_version() -> str:
 
 def latest_checkpoint_step(run_dir: Path) -> int:
     """Step of the newest checkpoint in ``RUN/checkpoints`` (0 if none)."""
-    from ..checkpoints import checkpoint_prefixes
+    from ..checkpoints import checkpoint_prefixes, checkpoint_step
     prefixes = checkpoint_prefixes(RunDir(run_dir).checkpoints)
-    return int(prefixes[-1].rsplit("-", 1)[-1]) if prefixes else 0
+    return checkpoint_step(prefixes[-1]) if prefixes else 0
 
 
 def config_identity(cfg) -> dict:

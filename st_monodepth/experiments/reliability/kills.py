@@ -134,10 +134,10 @@ def _metrics_state(run: Path) -> tuple[list[int], bool]:
 
 
 def _newest_complete(run: Path) -> int:
-    from st_monodepth.checkpoints import checkpoint_prefixes
+    from st_monodepth.checkpoints import checkpoint_prefixes, checkpoint_step
     bad = set(p.split(":")[0] for p in R.checkpoint_problems(RunDir(run).checkpoints))
     good = [p for p in checkpoint_prefixes(RunDir(run).checkpoints) if p not in bad]
-    return int(good[-1].rsplit("-", 1)[1]) if good else 0
+    return checkpoint_step(good[-1]) if good else 0
 
 
 def _final_weights(run: Path) -> dict:
