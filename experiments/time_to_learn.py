@@ -119,27 +119,28 @@ def main(argv=None):
         panels.append("depth")
     plt = C.setup_matplotlib()
     fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.6), sharex=True)
+    # The curves' keys are the --x choices themselves.
+    xlabel = "training wall time (min)" if args.x == "minutes" else "training step"
     if "depth" in panels:
         ax = axes[-1]
         for label, c in runs.items():
             d = c["depth"]
-            ax.plot(d["minutes"] if args.x == "minutes" else d["step"],
-                    d["abs_rel_over_baseline"], marker="o", label=label)
+            ax.plot(d[args.x], d["abs_rel_over_baseline"], marker="o", label=label)
         ax.axhline(0.35, color="k", linestyle=":", linewidth=0.8)
-        ax.set_xlabel("training wall time (min)" if args.x == "minutes" else "training step")
+        ax.set_xlabel(xlabel)
         ax.set_ylabel("depth Abs Rel / Train Set Mean's")
         ax.set_title("held-out depth, metric (checkpoints)", fontsize=9)
         ax.legend(fontsize=8)
     for ax, n in zip(axes, NAMES):
         for label, c in runs.items():
-            x = c["minutes"] if args.x == "minutes" else c["step"]
+            x = c[args.x]
             line, = ax.plot(x, [100 * v for v in c.get(f"{n}_ema_rel", c[f"{n}_rel"])],
                             label=label)
             ax.plot(x, [100 * v for v in c[f"{n}_rel"]], color=line.get_color(),
                     alpha=0.2, linewidth=0.8)
         for y in (-3, 3):
             ax.axhline(y, color="k", linestyle=":", linewidth=0.8)
-        ax.set_xlabel("training wall time (min)" if args.x == "minutes" else "training step")
+        ax.set_xlabel(xlabel)
         ax.set_ylabel(f"{n} error vs ground truth (%)")
         ax.set_title(f"{n}: running mean (batch means faint)", fontsize=9)
         ax.legend(fontsize=8)
