@@ -31,6 +31,7 @@ from st_monodepth import geometry, losses
 from st_monodepth.data import kitti
 from st_monodepth.data.kitti.calibration import load_raw_calibration
 from st_monodepth.data.pipeline import resize_image
+from st_monodepth.data.synthetic import DEPTH_PNG_SCALE
 
 WIDTH, HEIGHT = 256, 64
 
@@ -43,8 +44,7 @@ def load_pairs(root: Path, stride: int):
         calib = load_raw_calibration(root / "raw" / date)
         w0, h0 = (int(v) for v in calib.image_size)
         k = w0 // WIDTH              # the generator's size is an integer multiple
-        P = np.loadtxt(root / "gt" / drive / "poses.txt").reshape(-1, 3, 4)
-        P = np.concatenate([P, np.tile([[[0.0, 0.0, 0.0, 1.0]]], (len(P), 1, 1))], 1)
+        P = kitti.read_poses(root / "gt" / drive / "poses.txt")     # camera 2 -> frame 0
 
         def image(i):
             raw = kitti.read_image(kitti.image_path(root / "raw", date, drive, 2, i))
@@ -52,7 +52,7 @@ def load_pairs(root: Path, stride: int):
 
         for t in range(1, len(P), stride):
             d = cv2.imread(str(root / "gt" / drive / "depth" / f"{t:010d}.png"),
-                           cv2.IMREAD_UNCHANGED).astype(np.float32) / 256.0
+                           cv2.IMREAD_UNCHANGED).astype(np.float32) / DEPTH_PNG_SCALE
             # k x k block mean (the block's pixel centres average to the new centre); a block
             # with any pixel missing is left out
             b = d.reshape(HEIGHT, k, WIDTH, k)
@@ -93,7 +93,7 @@ def error_fn(tgt, src, depth, mask, intr):
 def refit(f, r0, t0, iters: int):
     """Adam on every pair's pose (steps of 1e-4 rad and 2e-3 m, x0.3 for the second half)."""
     r, t = tf.Variable(r0), tf.Variable(t0)
-    state = {id(v): (np.zeros_like(v.numpy()), np.zeros_like(v.numpy())) for v in (r, t)}
+    moments = [(np.zeros_like(a), np.zeros_like(a)) for a in (r0, t0)]
 
     @tf.function
     def grads():
@@ -102,8 +102,7 @@ def refit(f, r0, t0, iters: int):
         return tape.gradient(loss, [r, t])
     for i in range(1, iters + 1):
         decay = 1.0 if i <= iters // 2 else 0.3
-        for var, g, lr in zip((r, t), grads(), (1e-4, 2e-3)):
-            m, v = state[id(var)]
+        for var, g, (m, v), lr in zip((r, t), grads(), moments, (1e-4, 2e-3)):
             g = g.numpy()
             m[:] = 0.9 * m + 0.1 * g
             v[:] = 0.999 * v + 0.001 * g * g
