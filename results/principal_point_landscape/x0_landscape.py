@@ -45,6 +45,7 @@ def load_pairs(root: Path, stride: int):
         w0, h0 = (int(v) for v in calib.image_size)
         k = w0 // WIDTH              # the generator's size is an integer multiple
         P = kitti.read_poses(root / "gt" / drive / "poses.txt")     # camera 2 -> frame 0
+        K = calib.intrinsics_at(WIDTH, HEIGHT)
 
         def image(i):
             raw = kitti.read_image(kitti.image_path(root / "raw", date, drive, 2, i))
@@ -61,7 +62,7 @@ def load_pairs(root: Path, stride: int):
             src.append(image(t - 1))
             depth.append(np.where(full, b.mean(axis=(1, 3)), 0.0))
             poses.append(np.linalg.inv(P[t - 1]) @ P[t])
-            intr.append(calib.intrinsics_at(WIDTH, HEIGHT))
+            intr.append(K)
     return (np.stack(tgt), np.stack(src), np.stack(depth).astype(np.float32),
             np.stack(poses).astype(np.float32), np.stack(intr).astype(np.float32),
             calib.baseline_m)
@@ -157,8 +158,6 @@ def main(argv=None):
         a, b, c = errors[i - 1:i + 2]
         best += step * 0.5 * (a - c) / (a - 2 * b + c)
     out.update(offsets_px=offsets.tolist(), error=errors.tolist(), argmin_offset_px=best,
-               rise_at_plus_minus_6px=[float(errors[0] - errors.min()),
-                                       float(errors[np.argmin(abs(offsets - 6))] - errors.min())],
                wall_s=time.perf_counter() - t_start)
     print(f"argmin: x0 {best:+.2f} px from the truth ({out['x0_true_px']:.2f} px)")
     Path(args.out).write_text(json.dumps(out, indent=1))
