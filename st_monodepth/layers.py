@@ -1,4 +1,8 @@
-"""SegNet-style max-pooling "indices" and the matching max-unpooling, as Keras 3 layers.
+"""The decoder's own Keras 3 layers: SegNet-style max-pooling "indices" with the matching
+max-unpooling, and transposed convolutions computed with forward convolutions.
+
+Unpooling
+---------
 
 The decoder unpools with the encoder's max-pooling indices. Rather than flat argmax indices
 (``tf.nn.max_pool_with_argmax``) and a scatter, the indices are kept as a boolean **mask** of
@@ -21,6 +25,23 @@ and in every export, because they all run this graph; ``tests/test_layers.py`` c
 
 Sizes: H and W must be even (odd sizes are rejected rather than padded: a padded pool would
 make the two sides disagree about which window an element belongs to).
+
+Transposed convolutions
+-----------------------
+``Deconv2D`` is ``keras.layers.Conv2DTranspose`` (same kernel variable
+``[k, k, out, in]``, same bias, same initialisers, so weights and checkpoints are shared with
+it) whose output is computed with ``Conv2D`` ops: stride 1 as a convolution with the kernel
+flipped in space and its channel axes swapped, stride 2 as four convolutions, one per output
+phase (row parity x column parity), each with the kernel taps that phase sees, interleaved by
+``depth_to_space``. The result equals the transposed convolution to float rounding and no
+multiply-add is added (the four phases' taps partition the k x k kernel). Why: TensorFlow's
+CPU ``Conv2DBackpropInput`` kernel, which ``conv2d_transpose`` runs, is 4-5x slower than
+``Conv2D`` on the decoder's shapes when TensorFlow's oneDNN ops are off, as they are by
+default on x86 CPUs without AVX512-VNNI, AVX512-BF16 or AMX (measured on an AMD EPYC with
+AVX2: 27-31 against 121-131 GFLOP/s for 32->16 and 34->32 channels at 128x256, batch 1;
+README "Performance"). In training both directions run anyway (a convolution's input
+gradient is a ``Conv2DBackpropInput``, a transposed one's a ``Conv2D``), so mainly inference
+gains.
 """
 from __future__ import annotations
 
@@ -116,3 +137,84 @@ class MaskedUnpool(keras.layers.Layer):
                                  f"{name} {have} (values {values.shape}, mask {mask.shape})")
         up = upsample2(values)
         return tf.where(mask, up, tf.zeros([], values.dtype))
+
+
+def _phase_taps(kernel_size: int, pad_before: int) -> tuple[list[list[int]], list[int]]:
+    """The taps of a stride-2 transposed convolution along one axis, by output phase.
+
+    With ``pad_before`` the "same" padding of the forward stride-2 convolution it transposes,
+    output ``2m + r`` is ``sum_t x[m + d] * k[t]`` over the taps ``t = r + pad_before - 2d``
+    inside ``[0, k)``. Returns, for r = 0 and 1, the tap indices ``t`` in increasing order of
+    the input offset ``d`` (none for r = 1 when k = 1), and the first offset ``d`` (the
+    padding before that phase's convolution is its negation)."""
+    taps, first = [], []
+    for r in (0, 1):
+        ds = [d for d in range(-kernel_size, kernel_size + 1)
+              if 0 <= r + pad_before - 2 * d < kernel_size]
+        taps.append([r + pad_before - 2 * d for d in ds])
+        first.append(ds[0] if ds else 0)
+    return taps, first
+
+
+@keras.saving.register_keras_serializable(package="st_monodepth")
+class Deconv2D(keras.layers.Conv2DTranspose):
+    """``keras.layers.Conv2DTranspose`` computed with forward convolutions (module docstring).
+
+    Supports what the decoder uses: ``padding="same"``, square strides 1 or 2, no dilation, no
+    ``output_padding``, channels last; anything else is rejected when the layer is made.
+    Input ``[B, h, w, C_in]`` -> ``[B, s h, s w, filters]``.
+    """
+
+    def __init__(self, filters, kernel_size, strides=1, padding="same", **kwargs):
+        super().__init__(filters, kernel_size, strides=strides, padding=padding, **kwargs)
+        problems = []
+        if self.padding != "same":
+            problems.append(f"padding={self.padding!r} (only 'same')")
+        if len(set(self.strides)) != 1 or self.strides[0] not in (1, 2):
+            problems.append(f"strides={self.strides} (only 1 or 2 on both axes)")
+        if any(r != 1 for r in self.dilation_rate):
+            problems.append(f"dilation_rate={self.dilation_rate}")
+        if self.output_padding is not None:
+            problems.append(f"output_padding={self.output_padding}")
+        if self.data_format != "channels_last":
+            problems.append(f"data_format={self.data_format!r}")
+        if problems:
+            raise ValueError(f"{self.name}: Deconv2D does not support "
+                             + ", ".join(problems))
+
+    def _stride1(self, inputs, kernel):
+        # y[j] = sum_t x[j + p - t] k[t] with p = (k - 1) // 2 the forward conv's padding
+        # before: a correlation with the flipped kernel, padded k - 1 - p before and p after.
+        pads = [[0, 0]]
+        for k in self.kernel_size:
+            p = (k - 1) // 2
+            pads.append([k - 1 - p, p])
+        flipped = tf.transpose(tf.reverse(kernel, [0, 1]), [0, 1, 3, 2])
+        return tf.nn.conv2d(inputs, flipped, 1, pads + [[0, 0]])
+
+    def _stride2(self, inputs, kernel):
+        (kh, kw) = self.kernel_size
+        rows, row_first = _phase_taps(kh, max(kh - 2, 0) // 2)
+        cols, col_first = _phase_taps(kw, max(kw - 2, 0) // 2)
+        as_conv = tf.transpose(kernel, [0, 1, 3, 2])             # [k, k, in, out]
+        phases = []
+        for ry in (0, 1):
+            for rx in (0, 1):
+                if not rows[ry] or not cols[rx]:       # k = 1: that phase sees no tap
+                    phases.append(tf.zeros(tf.concat([tf.shape(inputs)[:3], [self.filters]], 0),
+                                           inputs.dtype))
+                    continue
+                taps = tf.gather(tf.gather(as_conv, rows[ry], axis=0), cols[rx], axis=1)
+                pad_h = [-row_first[ry], len(rows[ry]) - 1 + row_first[ry]]
+                pad_w = [-col_first[rx], len(cols[rx]) - 1 + col_first[rx]]
+                phases.append(tf.nn.conv2d(inputs, taps, 1,
+                                           [[0, 0], pad_h, pad_w, [0, 0]]))
+        # depth_to_space reads channel block (ry * 2 + rx) into output pixel (2m+ry, 2n+rx).
+        return tf.nn.depth_to_space(tf.concat(phases, axis=-1), 2)
+
+    def call(self, inputs):
+        kernel = tf.cast(self.kernel, inputs.dtype)
+        y = (self._stride1 if self.strides[0] == 1 else self._stride2)(inputs, kernel)
+        if self.use_bias:
+            y = tf.nn.bias_add(y, tf.cast(self.bias, y.dtype))
+        return self.activation(y) if self.activation is not None else y

@@ -49,12 +49,15 @@ def test_summary_ratios_from_measured_rows():
             for a, p, t in (("combined", "float32", 1.0), ("separate", "float32", 1.2),
                             ("combined", "mixed_bfloat16", 0.5), ("separate", "mixed_bfloat16", 0.6))]
     report = {"ceiling": {"ceiling_gflops_fp32": 100.0, "ceiling_gflops_bf16": 200.0},
-              "train": rows, "infer_ms": {},
+              "train": rows,
+              "infer_ms": {"float32": {"depth_ms": 250.0, "motion_ms": 1.0, "depth_gflops": 5.0,
+                                       "height": 8, "width": 16}},
               "pipeline": {"s": {"png": {"samples_per_s": 16.0}, "cached": {"samples_per_s": 80.0}}}}
     s = bench.summarise(report)
     assert s["combined_over_separate_speed"]["float32/s"] == pytest.approx(1.2)
     assert s["bf16_over_fp32_speed"]["combined/s"] == pytest.approx(2.0)
     assert s["achieved_fraction_fp32"]["combined/float32/s"] == pytest.approx(0.1)
+    assert s["infer_fraction_fp32"] == pytest.approx(0.2)       # 5 GFLOP in 0.25 s of 100
     # Demand is the fastest step of the size (bf16 combined: 8 samples/s).
     assert s["pipeline_over_train_demand"]["s"]["png"] == pytest.approx(2.0)
     assert s["pipeline_over_train_demand"]["s"]["cached"] == pytest.approx(10.0)
@@ -67,6 +70,7 @@ def test_summary_ratios_from_measured_rows():
                                            "native_bf16_reason": "none"},
                                "peak_rss_mb": 1.0, "seconds": 1.0})
     assert "not applicable" in text and "CPU flags: avx2; native bf16: no" in text
+    assert "depth 250.0 ms (0.20 of the fp32 ceiling)" in text
 
 
 @pytest.mark.slow
@@ -83,6 +87,9 @@ def test_tiny_run_writes_the_documented_keys(tmp_path):
     assert set(s["train_step_s"]) == {f"{a}/{p}/tiny" for a in ARCHS for p in bench.PRECISIONS}
     assert set(report["infer_ms"]) == set(bench.PRECISIONS)
     assert report["infer_ms"]["float32"]["depth_ms"] > 0
+    assert 0 < s["infer_fraction_fp32"] == pytest.approx(
+        report["infer_ms"]["float32"]["depth_gflops"] * 1e3
+        / report["infer_ms"]["float32"]["depth_ms"] / s["ceiling_gflops_fp32"])
     assert report["pipeline"]["tiny"]["cached"]["samples_per_s"] > 0
     b = report["breakdown"]["tiny"]
     assert b["forward_s"] > 0 and b["forward_loss_grad_s"] > b["forward_s"]

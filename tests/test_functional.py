@@ -1,6 +1,13 @@
 """The functional models against the subclassed implementation they replaced
 (tests/legacy_model.py, frozen at 0cf9be2): same seeds -> same weights, same outputs, same
-loss; old checkpoints load; the summaries list every layer; the paper-size counts."""
+loss; old checkpoints load; the summaries list every layer; the paper-size counts.
+
+The legacy decoder's ``keras.layers.Conv2DTranspose`` layers compute with TensorFlow's
+transposed-convolution op; the functional decoder's ``Deconv2D`` (same variables) computes the
+same maps with forward convolutions, equal only to float rounding. The exact comparisons
+therefore build the legacy model with ``Deconv2D`` in its place (``pair``), so that they test
+the rewrite's wiring, casts and checkpoint layout; ``test_decoder_equals_keras_transposed_convs``
+compares with the original layer, to float32 rounding."""
 from __future__ import annotations
 
 import dataclasses
@@ -12,6 +19,7 @@ import tensorflow as tf
 
 from st_monodepth import losses
 from st_monodepth.config import Config, LossConfig, ModelConfig
+from st_monodepth.layers import Deconv2D
 from st_monodepth.model import build_model, count_parameters
 
 from legacy_model import build_legacy_model
@@ -51,12 +59,35 @@ def _perturb_alike(*models, scale=0.3, seed=0):
             v.assign(value + noise)
 
 
+@pytest.fixture
+def legacy_with_deconv2d(monkeypatch):
+    """Legacy models built while this fixture is active use ``Deconv2D`` where they name
+    ``keras.layers.Conv2DTranspose`` (module docstring)."""
+    monkeypatch.setattr(keras.layers, "Conv2DTranspose", Deconv2D)
+
+
 @pytest.fixture(params=list(VARIANTS))
-def pair(request):
+def pair(request, legacy_with_deconv2d):
     """(legacy, new) built with the same seed, then perturbed alike."""
     cfg = _cfg(request.param)
     old, new = build_legacy_model(cfg, H, W, seed=3), build_model(cfg, H, W, seed=3)
     return request.param, old, new
+
+
+@pytest.mark.parametrize("name", ["combined_flatten", "separate_one_scale"])
+def test_decoder_equals_keras_transposed_convs(name):
+    """The legacy model as it was frozen (TensorFlow's transposed convolutions) against the
+    functional one: the disparities agree to float32 rounding, the motion exactly."""
+    cfg = _cfg(name)
+    old, new = build_legacy_model(cfg, H, W, seed=3), build_model(cfg, H, W, seed=3)
+    assert not any(isinstance(layer, Deconv2D) for layer in old.decoder._flatten_layers())
+    _perturb_alike(old, new)
+    x = _frames(2, 3, seed=11)
+    a, b = old(x, training=False), new(x, training=False)
+    for s, (da, db) in enumerate(zip(a["disp"], b["disp"])):
+        np.testing.assert_allclose(db.numpy(), da.numpy(), rtol=1e-5, err_msg=f"disp{s}")
+    for key in ("rotation", "translation", "intrinsics"):
+        np.testing.assert_array_equal(b[key].numpy(), a[key].numpy(), err_msg=key)
 
 
 def test_same_seed_gives_the_same_initial_weights(pair):
@@ -96,7 +127,8 @@ def test_outputs_equal_the_old_implementation(pair):
 
 
 @pytest.mark.parametrize("name", ["combined_code_flatten", "separate"])
-def test_mixed_bfloat16_outputs_equal_the_old_implementation(bfloat16_policy, name):
+def test_mixed_bfloat16_outputs_equal_the_old_implementation(bfloat16_policy, name,
+                                                              legacy_with_deconv2d):
     """Under mixed_bfloat16 the casts moved into layers (Concatenate casts the float32
     disparity it passes up; the output layers run in float32): still the same numbers."""
     cfg = _cfg(name)
@@ -136,7 +168,8 @@ def test_loss_on_a_fixed_batch_is_unchanged(pair):
 
 
 @pytest.mark.parametrize("name", ["combined_code_flatten", "separate"])
-def test_old_checkpoints_load_and_new_ones_keep_the_layout(name, tmp_path):
+def test_old_checkpoints_load_and_new_ones_keep_the_layout(name, tmp_path,
+                                                           legacy_with_deconv2d):
     """A checkpoint of the subclassed model (tf.train.Checkpoint(model=...), as the trainer
     writes) restores into the functional one with nothing left over on either side, and the
     new model writes exactly the old keys (so the optimisers' slots, which follow
@@ -212,7 +245,7 @@ def test_summaries_list_every_layer_with_its_parameters(name, monkeypatch):
                 assert f"{layer.count_params():,}" in row, row
         assert f"Total params: {net.count_params():,}" in text
     depth_text = _summary(m.depth_net)
-    for part in ("MaxPoolMask", "MaskedUnpool", "Conv2DTranspose", "Rescaling"):
+    for part in ("MaxPoolMask", "MaskedUnpool", "Deconv2D", "Rescaling"):
         assert part in depth_text
 
 

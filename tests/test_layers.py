@@ -1,11 +1,13 @@
 """MaxPoolMask / MaskedUnpool: placement, the tie rule, gradients, XLA, batch sizes, errors,
-serialisation."""
+serialisation. Deconv2D against keras.layers.Conv2DTranspose: outputs,
+gradients, FLOPs, dtypes, XLA, rejected arguments."""
 import numpy as np
 import pytest
 import tensorflow as tf
 import keras
 
-from st_monodepth.layers import MaskedUnpool, MaxPoolMask
+from st_monodepth.bench.steps import count_graph_flops
+from st_monodepth.layers import Deconv2D, MaskedUnpool, MaxPoolMask
 
 
 def _reference_unpool(values: np.ndarray, pre_pool: np.ndarray) -> np.ndarray:
@@ -166,3 +168,101 @@ def test_layers_serialise_in_a_keras_model(tmp_path):
     for layer in (MaxPoolMask(name="a"), MaskedUnpool(name="b")):
         clone = type(layer).from_config(layer.get_config())
         assert clone.name == layer.name
+
+
+# --------------------------------------------------------------------------------------------
+# Deconv2D
+# --------------------------------------------------------------------------------------------
+def _twin_transposed(kernel, strides, seed=0, **kwargs):
+    """(keras Conv2DTranspose, Deconv2D) with the same random weights (bias
+    included, so a wrong phase or padding cannot hide behind zeros), built on 3 channels."""
+    rng = np.random.default_rng(seed)
+    ref = keras.layers.Conv2DTranspose(4, kernel, strides=strides, padding="same", **kwargs)
+    new = Deconv2D(4, kernel, strides=strides, padding="same", **kwargs)
+    for layer in (ref, new):
+        layer.build((None, None, None, 3))
+    weights = [rng.normal(size=w.shape).astype(np.float32) for w in ref.get_weights()]
+    ref.set_weights(weights)
+    new.set_weights(weights)
+    return ref, new
+
+
+@pytest.mark.parametrize("strides", [1, 2])
+@pytest.mark.parametrize("kernel", [1, 2, 3, 4, 5, 7, (3, 5)])
+@pytest.mark.parametrize("size", [(6, 10), (5, 7), (1, 1)])
+def test_deconv2d_equals_the_keras_layer(kernel, strides, size):
+    ref, new = _twin_transposed(kernel, strides, activation="relu")
+    x = tf.random.stateless_normal([2, *size, 3], seed=[len(size), strides])
+    a, b = ref(x).numpy(), new(x).numpy()
+    assert b.shape == a.shape == (2, strides * size[0], strides * size[1], 4)
+    assert (a > 0).mean() > 0.02                  # the ReLU leaves a real signal to compare
+    np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-5 * np.abs(a).max())
+    # Without the ReLU every output counts (also where the ReLU zeroes both).
+    ref.activation = new.activation = keras.activations.linear
+    a, b = ref(x).numpy(), new(x).numpy()
+    np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-5 * np.abs(a).max())
+
+
+@pytest.mark.parametrize("strides", [1, 2])
+def test_deconv2d_gradients_equal_the_keras_layer(strides):
+    ref, new = _twin_transposed(5, strides, seed=1)
+    x = tf.random.stateless_normal([2, 6, 8, 3], seed=[4, 2])
+    upstream = tf.random.stateless_normal([2, 6 * strides, 8 * strides, 4], seed=[5, 2])
+    grads = []
+    for layer in (ref, new):
+        with tf.GradientTape() as tape:
+            tape.watch(x)
+            y = tf.reduce_sum(layer(x) * upstream)
+        grads.append(tape.gradient(y, [x, layer.kernel, layer.bias]))
+    for a, b, name in zip(*grads, ("input", "kernel", "bias")):
+        np.testing.assert_allclose(b.numpy(), a.numpy(), rtol=1e-4,
+                                   atol=1e-5 * np.abs(a.numpy()).max(), err_msg=name)
+
+
+@pytest.mark.parametrize("strides", [1, 2])
+def test_deconv2d_counts_the_same_flops(strides):
+    """The four phases' taps partition the kernel: no multiply-add with a zero is added."""
+    counts = []
+    for layer in _twin_transposed(7, strides):
+        fn = tf.function(lambda x, layer=layer: layer(x))
+        counts.append(count_graph_flops(fn.get_concrete_function(
+            tf.TensorSpec([1, 8, 12, 3], tf.float32))))
+    assert counts[1] == counts[0] > 0
+
+
+@pytest.mark.parametrize("jit", [False, True])
+def test_deconv2d_dynamic_size_and_xla(jit):
+    ref, new = _twin_transposed(3, 2)
+    fn = tf.function(lambda x: new(x), jit_compile=jit,
+                     input_signature=[tf.TensorSpec([None, None, None, 3], tf.float32)])
+    for shape in ((1, 4, 6, 3), (3, 5, 2, 3)):
+        x = tf.random.stateless_normal(shape, seed=[1, shape[0]])
+        np.testing.assert_allclose(fn(x).numpy(), ref(x).numpy(), rtol=1e-5, atol=1e-5)
+
+
+def test_deconv2d_keeps_the_bfloat16_policy():
+    layer = Deconv2D(4, 3, strides=2, dtype="mixed_bfloat16")
+    out = layer(tf.ones([1, 4, 4, 3]))
+    assert out.dtype == tf.bfloat16 and layer.kernel.dtype == tf.float32
+
+
+@pytest.mark.parametrize("kwargs,named", [
+    (dict(padding="valid"), "padding"), (dict(strides=3), "strides"),
+    (dict(strides=(1, 2)), "strides"), (dict(dilation_rate=2), "dilation_rate"),
+    (dict(strides=2, output_padding=1), "output_padding"),
+    (dict(data_format="channels_first"), "data_format")])
+def test_deconv2d_rejects_what_it_does_not_compute(kwargs, named):
+    args = dict(padding="same") | kwargs
+    with pytest.raises(ValueError, match=f"deconv.*{named}"):
+        Deconv2D(4, 3, name="deconv", **args)
+
+
+def test_deconv2d_serialises_in_a_keras_model(tmp_path):
+    inp = keras.Input((4, 6, 3))
+    model = keras.Model(inp, Deconv2D(2, 3, strides=2, name="up")(inp))
+    path = tmp_path / "up.keras"
+    model.save(path)
+    again = keras.saving.load_model(path)
+    assert isinstance(again.get_layer("up"), Deconv2D)
+    x = tf.random.stateless_normal([2, 4, 6, 3], seed=[3, 3])
+    np.testing.assert_array_equal(again(x), model(x))

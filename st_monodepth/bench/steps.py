@@ -201,9 +201,12 @@ def bench_step_breakdown(cfg, repeats: int) -> dict:
 # --------------------------------------------------------------------------------------------
 def bench_inference(cfg, out_dir: Path, repeats: int) -> dict:
     """Median ms of ``depth_uint8`` on one frame and ``motion_uint8`` on one pair of the
-    training size, through an exported SavedModel loaded with plain ``tf.saved_model.load``."""
+    training size, through an exported SavedModel loaded with plain ``tf.saved_model.load``,
+    and ``depth_gflops``: the depth network's forward GFLOPs per frame
+    (:func:`accounting.forward_gflops`, what the achieved fraction is counted from)."""
     import numpy as np
     import tensorflow as tf
+    from ..accounting import forward_gflops
     from ..export import export_saved_model
     from ..model import build_model
     h, w = cfg.data.height, cfg.data.width
@@ -221,4 +224,5 @@ def bench_inference(cfg, out_dir: Path, repeats: int) -> dict:
                       repeats, warmup=2)
     return {"depth_ms": 1e3 * statistics.median(t_depth),
             "motion_ms": 1e3 * statistics.median(t_motion),
+            "depth_gflops": forward_gflops(cfg.model, h, w),
             "height": h, "width": w, "repeats": repeats}

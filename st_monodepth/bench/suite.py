@@ -16,7 +16,8 @@ machine; the absolute seconds are only indicative. The report's sections (and JS
   ``train_step_s`` is the same as a flat ``{arch}/{precision}/{size}`` map.
 * ``infer_ms``: one 256x512 uint8 frame through the exported SavedModel's ``depth`` signature
   and one pair through ``motion`` (untrained weights: speed does not depend on them), per
-  precision, median of repeats.
+  precision, median of repeats; ``infer_fraction_fp32``: the depth network's forward FLOPs
+  per frame over the float32 depth time, as a fraction of the fp32 ceiling.
 * ``pipeline``: the training input pipeline's samples/s from full-size (1242x375) PNGs and
   from the resized uint8 cache, per size, and ``pipeline_over_train_demand``: that over the
   samples/s the fastest measured train step of the size consumes. Measured while nothing
@@ -109,6 +110,9 @@ def summarise(report: dict) -> dict:
             out["pipeline_over_train_demand"][size] = {
                 k: pipe[k]["samples_per_s"] / demand for k in ("png", "cached")}
             out["pipeline_over_train_demand"][size]["train_demand_samples_per_s"] = demand
+    f32 = out["infer_ms"].get("float32")
+    if f32 and "depth_gflops" in f32:
+        out["infer_fraction_fp32"] = f32["depth_gflops"] / (f32["depth_ms"] / 1e3) / ceiling
     # Without native bfloat16 the ratio measures TensorFlow's emulation, not the hardware:
     # recorded, but no target applies to it.
     out["bf16_ratio_applicable"] = bool(report.get("machine", {}).get("native_bf16", True))
@@ -228,7 +232,9 @@ def format_table(report: dict) -> str:
                      f"loss {b['loss_s']:.3f} s, backward {b['backward_s']:.3f} s, "
                      f"update {b['update_s']:.3f} s")
     for prec, m in report["infer_ms"].items():
-        lines.append(f"inference {m['width']}x{m['height']} {prec}: depth {m['depth_ms']:.1f} ms, "
-                     f"motion {m['motion_ms']:.1f} ms")
+        fraction = (f" ({s['infer_fraction_fp32']:.2f} of the fp32 ceiling)"
+                    if prec == "float32" and "infer_fraction_fp32" in s else "")
+        lines.append(f"inference {m['width']}x{m['height']} {prec}: depth {m['depth_ms']:.1f} ms"
+                     f"{fraction}, motion {m['motion_ms']:.1f} ms")
     lines.append(f"peak RSS {report['peak_rss_mb']:.0f} MB; bench took {report['seconds']:.0f} s")
     return "\n".join(lines)

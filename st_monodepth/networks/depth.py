@@ -12,7 +12,9 @@ With block widths ``C_1..C_N`` and kernels ``k_1..k_N`` (details in docs/archite
   ``C_{i-1} -> C_{i-1}`` + ReLU: a stride-2 transposed conv is "insert zeros, then convolve",
   and here the zeros go everywhere except at the encoder's maxima. Block 1 has no mask at
   full resolution (its input is the image), so it ends with a plain stride-2 transposed conv
-  to ``max(4, C_1 // 2)`` channels.
+  to ``max(4, C_1 // 2)`` channels. The transposed convs are computed with forward
+  convolutions (:class:`st_monodepth.layers.Deconv2D`: the same weights and
+  outputs, faster on CPUs without oneDNN).
 * Disparities at ``num_scales`` scales (1, 1/2, 1/4, 1/8): 3x3 conv to 2 channels,
   ``max_disparity * sigmoid`` in float32. Each coarser disparity is concatenated
   (nearest-upsampled where needed) to the input of the layer that makes the next finer map.
@@ -24,7 +26,7 @@ from typing import Any
 import keras
 import numpy as np
 
-from ..layers import MaskedUnpool, MaxPoolMask
+from ..layers import Deconv2D, MaskedUnpool, MaxPoolMask
 from .common import LayerGroup, Seeds, he, keep
 
 DISP_KERNEL = 3
@@ -97,17 +99,17 @@ class DepthDecoder(LayerGroup):
         reduce, expand, unpools, concats, ups = [], [], [], [], []
         for i in range(n, 0, -1):                      # decoder block i: H_i -> H_{i-1}
             c_out, k = self.out_widths[i - 1], self.kernels[i - 1]
-            reduce.append(keras.layers.Conv2DTranspose(
+            reduce.append(Deconv2D(
                 c_out, k, strides=1, padding="same", activation="relu",
                 kernel_initializer=he(seeds, transposed=True), name=f"block{i}_deconv_s1"))
             if i > 1:
                 unpools.append(MaskedUnpool(name=f"block{i}_unpool"))
-                expand.append(keras.layers.Conv2DTranspose(
+                expand.append(Deconv2D(
                     c_out, k, strides=1, padding="same", activation="relu",
                     kernel_initializer=he(seeds, transposed=True, sparsity=0.25),
                     name=f"block{i}_unpool_deconv"))
             else:
-                expand.append(keras.layers.Conv2DTranspose(
+                expand.append(Deconv2D(
                     c_out, k, strides=2, padding="same", activation="relu",
                     kernel_initializer=he(seeds, transposed=True, sparsity=0.25),
                     name=f"block{i}_deconv_s2"))
