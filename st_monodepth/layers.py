@@ -30,7 +30,7 @@ Transposed convolutions
 -----------------------
 ``Deconv2D`` is ``keras.layers.Conv2DTranspose`` (same kernel variable
 ``[k, k, out, in]``, same bias, same initialisers, so weights and checkpoints are shared with
-it) whose output is computed with ``Conv2D`` ops: stride 1 as a convolution with the kernel
+it) whose output can be computed with ``Conv2D`` ops (``formulation="forward"``): stride 1 as a convolution with the kernel
 flipped in space and its channel axes swapped, stride 2 as four convolutions, one per output
 phase (row parity x column parity), each with the kernel taps that phase sees, interleaved by
 ``depth_to_space``. The result equals the transposed convolution to float rounding and no
@@ -41,12 +41,21 @@ default on x86 CPUs without AVX512-VNNI, AVX512-BF16 or AMX (measured on an AMD 
 AVX2: 27-31 against 121-131 GFLOP/s for 32->16 and 34->32 channels at 128x256, batch 1;
 README "Performance"). In training both directions run anyway (a convolution's input
 gradient is a ``Conv2DBackpropInput``, a transposed one's a ``Conv2D``), so mainly inference
-gains.
+gains. Where oneDNN is on, its transposed convolution is fast and the forward form measured
+slower (an AVX-512 Xeon), so the default ``formulation="auto"`` runs TensorFlow's transposed
+convolution there (``"transpose"``) and the forward form elsewhere. The choice is made when the
+graph is traced: a SavedModel, LiteRT or ONNX export carries the formulation of the process
+that exported it.
 """
 from __future__ import annotations
 
 import keras
 import tensorflow as tf
+
+from .runtime import onednn_enabled
+
+# How Deconv2D computes (module docstring): "auto" picks one of the other two by onednn_enabled().
+DECONV_FORMULATIONS = ("auto", "forward", "transpose")
 
 
 def _check_even(height, width, what: str) -> None:
@@ -162,12 +171,17 @@ class Deconv2D(keras.layers.Conv2DTranspose):
 
     Supports what the decoder uses: ``padding="same"``, square strides 1 or 2, no dilation, no
     ``output_padding``, channels last; anything else is rejected when the layer is made.
-    Input ``[B, h, w, C_in]`` -> ``[B, s h, s w, filters]``.
+    Input ``[B, h, w, C_in]`` -> ``[B, s h, s w, filters]``. ``formulation``: one of
+    :data:`DECONV_FORMULATIONS`.
     """
 
-    def __init__(self, filters, kernel_size, strides=1, padding="same", **kwargs):
+    def __init__(self, filters, kernel_size, strides=1, padding="same", formulation="auto",
+                 **kwargs):
         super().__init__(filters, kernel_size, strides=strides, padding=padding, **kwargs)
+        self.formulation = formulation
         problems = []
+        if formulation not in DECONV_FORMULATIONS:
+            problems.append(f"formulation={formulation!r} (one of {list(DECONV_FORMULATIONS)})")
         if self.padding != "same":
             problems.append(f"padding={self.padding!r} (only 'same')")
         if len(set(self.strides)) != 1 or self.strides[0] not in (1, 2):
@@ -212,7 +226,18 @@ class Deconv2D(keras.layers.Conv2DTranspose):
         # depth_to_space reads channel block (ry * 2 + rx) into output pixel (2m+ry, 2n+rx).
         return tf.nn.depth_to_space(tf.concat(phases, axis=-1), 2)
 
+    def get_config(self):
+        return {**super().get_config(), "formulation": self.formulation}
+
+    def uses_forward_convs(self) -> bool:
+        """What ``call`` traces now: forward convolutions (True) or TensorFlow's transposed one."""
+        if self.formulation == "auto":
+            return not onednn_enabled()
+        return self.formulation == "forward"
+
     def call(self, inputs):
+        if not self.uses_forward_convs():
+            return super().call(inputs)
         kernel = tf.cast(self.kernel, inputs.dtype)
         y = (self._stride1 if self.strides[0] == 1 else self._stride2)(inputs, kernel)
         if self.use_bias:

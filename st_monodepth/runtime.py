@@ -43,6 +43,17 @@ def cpu_model(cpuinfo: str | os.PathLike = "/proc/cpuinfo") -> str:
     return _cpuinfo_field(("model name",), cpuinfo) or "?"
 
 
+def onednn_enabled() -> bool:
+    """Whether TensorFlow's oneDNN CPU ops are on in this process: set by
+    ``TF_ENABLE_ONEDNN_OPTS``, else TensorFlow's default (on for x86 CPUs with AVX512-VNNI,
+    AVX512-BF16 or AMX, off elsewhere). False when this TensorFlow does not say."""
+    try:
+        from tensorflow.python.util import _pywrap_util_port
+        return bool(_pywrap_util_port.IsMklEnabled())
+    except (ImportError, AttributeError):
+        return False
+
+
 def native_bf16(flags: set[str] | None = None) -> tuple[bool, str]:
     """``(supported, reason)``: does this machine compute bfloat16 natively?"""
     for gpu in tf.config.list_physical_devices("GPU"):

@@ -70,6 +70,7 @@ def test_summary_ratios_from_measured_rows():
                                            "native_bf16_reason": "none"},
                                "peak_rss_mb": 1.0, "seconds": 1.0})
     assert "not applicable" in text and "CPU flags: avx2; native bf16: no" in text
+    assert "TensorFlow oneDNN ops: off" in text
     assert "depth 250.0 ms (0.20 of the fp32 ceiling)" in text
 
 

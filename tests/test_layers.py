@@ -174,11 +174,12 @@ def test_layers_serialise_in_a_keras_model(tmp_path):
 # Deconv2D
 # --------------------------------------------------------------------------------------------
 def _twin_transposed(kernel, strides, seed=0, **kwargs):
-    """(keras Conv2DTranspose, Deconv2D) with the same random weights (bias
-    included, so a wrong phase or padding cannot hide behind zeros), built on 3 channels."""
+    """(keras Conv2DTranspose, Deconv2D computing with forward convs) with the same random
+    weights (bias included, so a wrong phase or padding cannot hide behind zeros), built on 3
+    channels."""
     rng = np.random.default_rng(seed)
     ref = keras.layers.Conv2DTranspose(4, kernel, strides=strides, padding="same", **kwargs)
-    new = Deconv2D(4, kernel, strides=strides, padding="same", **kwargs)
+    new = Deconv2D(4, kernel, strides=strides, padding="same", formulation="forward", **kwargs)
     for layer in (ref, new):
         layer.build((None, None, None, 3))
     weights = [rng.normal(size=w.shape).astype(np.float32) for w in ref.get_weights()]
@@ -241,7 +242,7 @@ def test_deconv2d_dynamic_size_and_xla(jit):
 
 
 def test_deconv2d_keeps_the_bfloat16_policy():
-    layer = Deconv2D(4, 3, strides=2, dtype="mixed_bfloat16")
+    layer = Deconv2D(4, 3, strides=2, formulation="forward", dtype="mixed_bfloat16")
     out = layer(tf.ones([1, 4, 4, 3]))
     assert out.dtype == tf.bfloat16 and layer.kernel.dtype == tf.float32
 
@@ -250,7 +251,8 @@ def test_deconv2d_keeps_the_bfloat16_policy():
     (dict(padding="valid"), "padding"), (dict(strides=3), "strides"),
     (dict(strides=(1, 2)), "strides"), (dict(dilation_rate=2), "dilation_rate"),
     (dict(strides=2, output_padding=1), "output_padding"),
-    (dict(data_format="channels_first"), "data_format")])
+    (dict(data_format="channels_first"), "data_format"),
+    (dict(formulation="fast"), "formulation")])
 def test_deconv2d_rejects_what_it_does_not_compute(kwargs, named):
     args = dict(padding="same") | kwargs
     with pytest.raises(ValueError, match=f"deconv.*{named}"):
@@ -259,10 +261,32 @@ def test_deconv2d_rejects_what_it_does_not_compute(kwargs, named):
 
 def test_deconv2d_serialises_in_a_keras_model(tmp_path):
     inp = keras.Input((4, 6, 3))
-    model = keras.Model(inp, Deconv2D(2, 3, strides=2, name="up")(inp))
+    model = keras.Model(inp, Deconv2D(2, 3, strides=2, name="up", formulation="forward")(inp))
     path = tmp_path / "up.keras"
     model.save(path)
     again = keras.saving.load_model(path)
     assert isinstance(again.get_layer("up"), Deconv2D)
+    assert again.get_layer("up").formulation == "forward"
     x = tf.random.stateless_normal([2, 4, 6, 3], seed=[3, 3])
     np.testing.assert_array_equal(again(x), model(x))
+
+
+def _op_types(layer) -> set[str]:
+    fn = tf.function(lambda x: layer(x))
+    graph = fn.get_concrete_function(tf.TensorSpec([1, 4, 6, 3], tf.float32)).graph
+    return {op.type for op in graph.get_operations()}
+
+
+@pytest.mark.parametrize("onednn,expected", [(True, "Conv2DBackpropInput"), (False, "Conv2D")])
+def test_deconv2d_auto_runs_the_transposed_op_only_where_onednn_is_on(monkeypatch, onednn,
+                                                                       expected):
+    import st_monodepth.layers as layers_module
+    monkeypatch.setattr(layers_module, "onednn_enabled", lambda: onednn)
+    for strides in (1, 2):
+        layer = Deconv2D(4, 3, strides=strides)
+        assert layer.formulation == "auto" and layer.uses_forward_convs() is not onednn
+        ops = _op_types(layer)
+        assert expected in ops
+        assert ("Conv2D" in ops) is not onednn and ("Conv2DBackpropInput" in ops) is onednn
+    assert "Conv2DBackpropInput" in _op_types(Deconv2D(4, 3, formulation="transpose"))
+    assert "Conv2DBackpropInput" not in _op_types(Deconv2D(4, 3, formulation="forward"))

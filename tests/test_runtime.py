@@ -1,4 +1,8 @@
 """Precision selection (train.precision: auto) and strategies."""
+import os
+import subprocess
+import sys
+
 import pytest
 import tensorflow as tf
 
@@ -52,3 +56,14 @@ def test_unknown_strategy_and_multiworker_without_tf_config(monkeypatch):
     monkeypatch.delenv("TF_CONFIG", raising=False)
     with pytest.raises(ValueError, match="TF_CONFIG"):
         runtime.make_strategy("multiworker")
+
+
+@pytest.mark.parametrize("setting,expected", [("0", "False"), ("1", "True")])
+def test_onednn_enabled_follows_tensorflows_switch(setting, expected):
+    """TF_ENABLE_ONEDNN_OPTS decides it when set (read once, when TensorFlow loads: hence a
+    fresh interpreter per setting)."""
+    env = {**os.environ, "TF_ENABLE_ONEDNN_OPTS": setting, "TF_CPP_MIN_LOG_LEVEL": "3"}
+    out = subprocess.run([sys.executable, "-c", "from st_monodepth.runtime import "
+                          "onednn_enabled; print(onednn_enabled())"],
+                         env=env, capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip().splitlines()[-1] == expected

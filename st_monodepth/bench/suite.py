@@ -121,14 +121,16 @@ def summarise(report: dict) -> dict:
 
 def machine_info() -> dict:
     import tensorflow as tf
-    from ..runtime import REPORTED_CPU_FLAGS, cpu_flags, cpu_model, native_bf16
+    from ..runtime import REPORTED_CPU_FLAGS, cpu_flags, cpu_model, native_bf16, onednn_enabled
     flags = cpu_flags()
     bf16, reason = native_bf16(flags)
     info = {"cpu_count": os.cpu_count(), "python": platform.python_version(),
             "tensorflow": tf.__version__, "platform": platform.platform(),
             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "cpu_flags": [f for f in REPORTED_CPU_FLAGS if f in flags],
-            "native_bf16": bf16, "native_bf16_reason": reason, "cpu": cpu_model()}
+            "native_bf16": bf16, "native_bf16_reason": reason, "cpu": cpu_model(),
+            # Decides how the decoder's Deconv2D layers compute (st_monodepth/layers.py).
+            "onednn": onednn_enabled()}
     return info
 
 
@@ -206,7 +208,8 @@ def format_table(report: dict) -> str:
     lines = [f"machine: {m.get('cpu', '?')}, {m['cpu_count']} cores, TF {m['tensorflow']}, "
              f"{m['date']}",
              f"CPU flags: {' '.join(m.get('cpu_flags', [])) or '-'}; native bf16: "
-             f"{'yes' if m.get('native_bf16') else 'no'} ({m.get('native_bf16_reason', '?')})",
+             f"{'yes' if m.get('native_bf16') else 'no'} ({m.get('native_bf16_reason', '?')}); "
+             f"TensorFlow oneDNN ops: {'on' if m.get('onednn') else 'off'}",
              f"ceiling: fp32 {s['ceiling_gflops_fp32']:.0f} GFLOP/s, "
              f"bf16 {s['ceiling_gflops_bf16']:.0f} GFLOP/s", "",
              f"{'size':>6} {'arch':>9} {'precision':>15} {'s/step':>8} {'samples/s':>9} "

@@ -12,9 +12,9 @@ With block widths ``C_1..C_N`` and kernels ``k_1..k_N`` (details in docs/archite
   ``C_{i-1} -> C_{i-1}`` + ReLU: a stride-2 transposed conv is "insert zeros, then convolve",
   and here the zeros go everywhere except at the encoder's maxima. Block 1 has no mask at
   full resolution (its input is the image), so it ends with a plain stride-2 transposed conv
-  to ``max(4, C_1 // 2)`` channels. The transposed convs are computed with forward
-  convolutions (:class:`st_monodepth.layers.Deconv2D`: the same weights and
-  outputs, faster on CPUs without oneDNN).
+  to ``max(4, C_1 // 2)`` channels. The transposed convs are
+  :class:`st_monodepth.layers.Deconv2D`: Keras' layer and weights, computed with forward
+  convolutions where TensorFlow's oneDNN ops are off (same outputs, faster there).
 * Disparities at ``num_scales`` scales (1, 1/2, 1/4, 1/8): 3x3 conv to 2 channels,
   ``max_disparity * sigmoid`` in float32. Each coarser disparity is concatenated
   (nearest-upsampled where needed) to the input of the layer that makes the next finer map.
