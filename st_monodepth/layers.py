@@ -28,24 +28,24 @@ make the two sides disagree about which window an element belongs to).
 
 Transposed convolutions
 -----------------------
-``Deconv2D`` is ``keras.layers.Conv2DTranspose`` (same kernel variable
-``[k, k, out, in]``, same bias, same initialisers, so weights and checkpoints are shared with
-it) whose output can be computed with ``Conv2D`` ops (``formulation="forward"``): stride 1 as a convolution with the kernel
-flipped in space and its channel axes swapped, stride 2 as four convolutions, one per output
-phase (row parity x column parity), each with the kernel taps that phase sees, interleaved by
-``depth_to_space``. The result equals the transposed convolution to float rounding and no
-multiply-add is added (the four phases' taps partition the k x k kernel). Why: TensorFlow's
-CPU ``Conv2DBackpropInput`` kernel, which ``conv2d_transpose`` runs, is 4-5x slower than
-``Conv2D`` on the decoder's shapes when TensorFlow's oneDNN ops are off, as they are by
-default on x86 CPUs without AVX512-VNNI, AVX512-BF16 or AMX (measured on an AMD EPYC with
-AVX2: 27-31 against 121-131 GFLOP/s for 32->16 and 34->32 channels at 128x256, batch 1;
-README "Performance"). In training both directions run anyway (a convolution's input
-gradient is a ``Conv2DBackpropInput``, a transposed one's a ``Conv2D``), so mainly inference
-gains. Where oneDNN is on, its transposed convolution is fast and the forward form measured
-slower (an AVX-512 Xeon), so the default ``formulation="auto"`` runs TensorFlow's transposed
-convolution there (``"transpose"``) and the forward form elsewhere. The choice is made when the
-graph is traced: a SavedModel, LiteRT or ONNX export carries the formulation of the process
-that exported it.
+``Deconv2D`` is ``keras.layers.Conv2DTranspose`` (same kernel variable ``[k, k, out, in]``,
+same bias, same initialisers, so weights and checkpoints are shared with it) whose output can
+be computed with ``Conv2D`` ops (``formulation="forward"``): stride 1 as a convolution with the
+kernel flipped in space and its channel axes swapped, stride 2 as four convolutions, one per
+output phase (row parity x column parity), each with the kernel taps that phase sees,
+interleaved by ``depth_to_space``. The result equals the transposed convolution to float
+rounding and no multiply-add is added (the four phases' taps partition the k x k kernel). Why:
+TensorFlow's CPU ``Conv2DBackpropInput`` kernel, which ``conv2d_transpose`` runs, is 4-5x
+slower than ``Conv2D`` on the decoder's shapes when TensorFlow's oneDNN ops are off, as they
+are by default on x86 CPUs without AVX512-VNNI, AVX512-BF16 or AMX (measured on an AMD EPYC
+with AVX2: 27-31 against 121-131 GFLOP/s for 32->16 and 34->32 channels at 128x256, batch 1;
+README "Performance"). In training both directions run anyway (a convolution's input gradient
+is a ``Conv2DBackpropInput``, a transposed one's a ``Conv2D``), so mainly inference gains.
+Where oneDNN is on, its transposed convolution is fast and the forward form measured slower (an
+AVX-512 Xeon), so the default ``formulation="auto"`` runs TensorFlow's transposed convolution
+there (``"transpose"``) and the forward form elsewhere. The choice is made when the graph is
+traced: a SavedModel, LiteRT or ONNX export carries the formulation of the process that
+exported it.
 """
 from __future__ import annotations
 
@@ -167,7 +167,8 @@ def _phase_taps(kernel_size: int, pad_before: int) -> tuple[list[list[int]], lis
 
 @keras.saving.register_keras_serializable(package="st_monodepth")
 class Deconv2D(keras.layers.Conv2DTranspose):
-    """``keras.layers.Conv2DTranspose`` computed with forward convolutions (module docstring).
+    """``keras.layers.Conv2DTranspose``, computed with forward convolutions where TensorFlow's
+    own transposed convolution is the slow one (module docstring).
 
     Supports what the decoder uses: ``padding="same"``, square strides 1 or 2, no dilation, no
     ``output_padding``, channels last; anything else is rejected when the layer is made.

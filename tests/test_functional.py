@@ -4,10 +4,11 @@ loss; old checkpoints load; the summaries list every layer; the paper-size count
 
 The legacy decoder's ``keras.layers.Conv2DTranspose`` layers compute with TensorFlow's
 transposed-convolution op; the functional decoder's ``Deconv2D`` (same variables) computes the
-same maps with forward convolutions where oneDNN is off, equal only to float rounding. The exact comparisons
-therefore build the legacy model with ``Deconv2D`` in its place (``pair``), so that they test
-the rewrite's wiring, casts and checkpoint layout; ``test_decoder_equals_keras_transposed_convs``
-compares with the original layer, to float32 rounding."""
+same maps with forward convolutions where oneDNN is off, equal only to float rounding. The
+exact comparisons therefore build the legacy model with ``Deconv2D`` in its place (``pair``),
+so that they test the rewrite's wiring, casts and checkpoint layout;
+``test_decoder_equals_keras_transposed_convs`` compares with the original layer, to float32
+rounding."""
 from __future__ import annotations
 
 import dataclasses

@@ -100,9 +100,10 @@ def main(argv=None) -> int:
               "train_step": {"cpu": train_step("cpu", a.cpu_steps),
                              "paper": train_step("paper", a.paper_steps)}}
     report["ceiling_gflops_fp32"] = measure_ceiling(matmul_n=2048)["ceiling_gflops_fp32"]
+    ceiling = report["ceiling_gflops_fp32"]
     for r in report["inference"].values():
         for k in VARIANTS:
-            r[k]["fraction_of_ceiling"] = r["gflops"] / r[k]["median_s"] / report["ceiling_gflops_fp32"]
+            r[k]["fraction_of_ceiling"] = r["gflops"] / r[k]["median_s"] / ceiling
     report["seconds"] = time.time() - t0
     with open(a.json, "w") as f:
         json.dump(report, f, indent=2)
