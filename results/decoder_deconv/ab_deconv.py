@@ -6,7 +6,7 @@ so the same weights.
 
     python results/decoder_deconv/ab_deconv.py --json results/decoder_deconv/ab_<cpu>.json
 
-Times (median of ``--repeats`` alternating calls) the SavedModel path's ``depth`` function
+Times (median of ``--repeats`` alternating calls, after two warm-up calls each) the SavedModel path's ``depth`` function
 (``DepthMotionModule._depth``: uint8 frame, resize, network, metric depth) at the paper and the
 cpu preset's sizes, and one full training step of each preset (the bench's random batch), and
 reports the largest relative depth difference. The fraction of the ceiling uses the depth
@@ -30,6 +30,7 @@ from st_monodepth.accounting import forward_gflops
 from st_monodepth.bench.steps import (FAKE_BASELINE_M, _train_setup, fake_intrinsics,
                                       measure_ceiling)
 from st_monodepth.bench.suite import machine_info
+from st_monodepth.bench.timing import interleaved_times_ms
 from st_monodepth.config import Config
 from st_monodepth.export import DepthMotionModule
 
@@ -48,13 +49,10 @@ def with_layer(cls, build):
 
 
 def alternate(calls: dict, repeats: int) -> dict:
-    times = {k: [] for k in calls}
-    for _ in range(repeats):
-        for k, fn in calls.items():
-            t = time.perf_counter()
-            fn()
-            times[k].append(time.perf_counter() - t)
-    return {k: {"median_s": statistics.median(v), "min_s": min(v)} for k, v in times.items()}
+    """Median and fastest seconds of each call, the calls made in turn in every repeat."""
+    times = interleaved_times_ms(calls, repeats)
+    return {k: {"median_s": statistics.median(v) / 1e3, "min_s": min(v) / 1e3}
+            for k, v in times.items()}
 
 
 def inference(size: str, repeats: int) -> dict:

@@ -8,11 +8,11 @@ ms of 5 calls.
 Printed, not written: results/decoder_deconv/README.md has the 2026-12-23 run (AMD EPYC, AVX2).
 """
 import statistics
-import time
 
 import numpy as np
 import tensorflow as tf
 
+from st_monodepth.bench.timing import timed
 from st_monodepth.layers import Deconv2D
 
 # (input H, W, C_in, C_out, kernel, stride): encoder blocks 1-3 and the decoder's shapes.
@@ -20,16 +20,6 @@ CASES = [(256, 512, 3, 32, 7, 2), (128, 256, 32, 32, 7, 1), (128, 256, 32, 64, 5
          (64, 128, 64, 64, 5, 1), (64, 128, 64, 128, 3, 2), (32, 64, 128, 128, 3, 1),
          (128, 256, 34, 32, 5, 1), (16, 32, 256, 256, 3, 1)]
 BATCH = 4
-
-
-def median_s(fn, repeats=5):
-    fn(), fn()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
 
 
 def main():
@@ -55,7 +45,8 @@ def main():
                 input=x, filter_sizes=tf.shape(kernel), out_backprop=dy, strides=strides,
                 padding="SAME"))}
         a, b = fns["dx"]().numpy(), fns["dx_forward_convs"]().numpy()
-        row = {name: median_s(lambda f=f: f().numpy()) for name, f in fns.items()}
+        row = {name: statistics.median(timed(lambda f=f: f().numpy(), 5, warmup=2))
+               for name, f in fns.items()}
         for name, t in row.items():
             total[name] += t
         print((h, w, c_in, c_out, k, s), {n: round(1e3 * t, 1) for n, t in row.items()},
