@@ -47,36 +47,66 @@ TERM_KEYS = ("photometric_stereo", "temporal", "lr_consistency", "smoothness", "
 _MIN_FOCAL_PX = 1e-2
 
 
-_REFLECT_1 = [[0, 0], [1, 1], [1, 1], [0, 0]]
+# SSIM runs on images viewed as ``[N, H, W*C]`` (a free reshape of ``[N, H, W, C]``), so one
+# pixel column is C consecutive elements. XLA's CPU loops vectorise over the innermost axis, and
+# with C = 3 innermost the reflect padding and the shifted slices ran at a fraction of memory
+# speed: the merged view made the loss's photometric error 1.8x faster forward+backward under
+# XLA (62.9 -> 35.8 ms for the cpu preset's four stereo levels, AMD EPYC) and left it unchanged
+# without XLA (38.3 -> 37.1 ms).
 
 
-def _box3_valid(padded):
-    """Mean of the 3x3 windows of ``[N, H+2, W+2, C]`` -> ``[N, H, W, C]``, as two separable
-    sums of shifted slices (about 3x faster forward+backward than ``avg_pool2d`` here)."""
+def _merge_columns(images: tf.Tensor) -> tf.Tensor:
+    """``[N, H, W, C]`` -> ``[N, H, W*C]``."""
+    shape = tf.shape(images)
+    return tf.reshape(images, tf.stack([shape[0], shape[1], -1]))
+
+
+def _box3_valid(padded, c: int):
+    """Mean of the 3x3 pixel windows of ``[N, H+2, (W+2)*C]`` -> ``[N, H, W*C]``, as two
+    separable sums of shifted slices (about 3x faster forward+backward than ``avg_pool2d``)."""
     rows = padded[:, :-2] + padded[:, 1:-1] + padded[:, 2:]
-    return (rows[:, :, :-2] + rows[:, :, 1:-1] + rows[:, :, 2:]) * (1.0 / 9.0)
+    return (rows[:, :, :-2 * c] + rows[:, :, c:-c] + rows[:, :, 2 * c:]) * (1.0 / 9.0)
 
 
-@tf.custom_gradient
-def _box3(images):
-    """3x3 mean of reflect-padded ``[N, H, W, C]`` -> same shape.
+def _reflect_pad1(x, c: int):
+    """Reflect-pad ``[N, H, W*C]`` by one row and one pixel column on each side (the edge
+    itself is not repeated, as ``tf.pad(mode="REFLECT")``) -> ``[N, H+2, (W+2)*C]``."""
+    x = tf.concat([x[:, 1:2], x, x[:, -2:-1]], 1)
+    return tf.concat([x[:, :, c:2 * c], x, x[:, :, -2 * c:-c]], 2)
+
+
+def _fold_reflected(g, c: int):
+    """Adjoint of :func:`_reflect_pad1`: ``[N, H+2, (W+2)*C]`` -> ``[N, H, W*C]``, each padded
+    row and column added back onto the one it mirrors (row 1 and H-2, column 1 and W-2)."""
+    h = tf.shape(g)[1] - 2
+    rows = (g[:, 1:-1] + tf.pad(g[:, :1], [[0, 0], [1, h - 2], [0, 0]])
+            + tf.pad(g[:, -1:], [[0, 0], [h - 2, 1], [0, 0]]))
+    wc = tf.shape(g)[2] - 4 * c          # (W - 2) * C
+    return (rows[:, :, c:-c] + tf.pad(rows[:, :, :c], [[0, 0], [0, 0], [c, wc]])
+            + tf.pad(rows[:, :, -c:], [[0, 0], [0, 0], [wc, c]]))
+
+
+def _box3(images, c: int):
+    """3x3 mean of reflect-padded ``[N, H, W*C]`` images (``C`` channels per pixel) -> same
+    shape; H and W at least 2.
 
     Hand-written gradient: the adjoint of a stride-1 3x3 mean is the same mean over the
-    zero-padded gradient, followed by folding the reflected border back (MirrorPadGrad).
-    Autodiff would instead pad the upstream gradient once per slice (six StridedSliceGrads),
-    and this is the most expensive part of the loss.
+    zero-padded gradient, then the reflected border folded back. Autodiff would instead pad the
+    upstream gradient once per slice (six StridedSliceGrads), and this is the most expensive
+    part of the loss.
     """
-    out = _box3_valid(tf.pad(images, _REFLECT_1, mode="REFLECT"))
-
-    def grad(upstream):
-        spread = _box3_valid(tf.pad(upstream, [[0, 0], [2, 2], [2, 2], [0, 0]]))
-        return tf.raw_ops.MirrorPadGrad(input=spread, paddings=_REFLECT_1, mode="REFLECT")
-
-    return out, grad
+    @tf.custom_gradient
+    def box(x):
+        def grad(upstream):
+            spread = _box3_valid(tf.pad(upstream, [[0, 0], [2, 2], [2 * c, 2 * c]]), c)
+            return _fold_reflected(spread, c)
+        return _box3_valid(_reflect_pad1(x, c), c), grad
+    return box(images)
 
 
 def ssim(x, y, c1: float = SSIM_C1, c2: float = SSIM_C2) -> tf.Tensor:
-    """Per-pixel SSIM of ``x, y [B, H, W, C]`` (values in [0, 1]) -> ``[B, H, W, C]``.
+    """Per-pixel SSIM of ``x, y [B, H, W, C]`` (values in [0, 1], H and W >= 2) ->
+    ``[B, H, W, C]``.
 
     Means, variances and covariance come from 3x3 mean pooling over the images reflect-padded by
     one pixel, so the map keeps the image size (needed for the per-pixel validity mask of the
@@ -84,18 +114,21 @@ def ssim(x, y, c1: float = SSIM_C1, c2: float = SSIM_C2) -> tf.Tensor:
     """
     x = tf.convert_to_tensor(x)
     y = tf.cast(y, x.dtype)
+    shape = tf.shape(x)
+    c = int(x.shape[-1])
+    x, y = _merge_columns(x), _merge_columns(y)
     # One pooling call per statistic, on the images' own C channels: concatenating them to 6
     # and 9 channels and splitting again made the step's SSIM 2.2x slower (strided copies on a
     # short inner axis). Statistics of x alone are typically constants (the target image), so
     # their pools have no backward pass.
-    mu_x, mu_y = _box3(x), _box3(y)
-    e_xx, e_yy, e_xy = _box3(x * x), _box3(y * y), _box3(x * y)
+    mu_x, mu_y = _box3(x, c), _box3(y, c)
+    e_xx, e_yy, e_xy = _box3(x * x, c), _box3(y * y, c), _box3(x * y, c)
     sigma_x = e_xx - mu_x * mu_x
     sigma_y = e_yy - mu_y * mu_y
     sigma_xy = e_xy - mu_x * mu_y
     num = (2.0 * mu_x * mu_y + c1) * (2.0 * sigma_xy + c2)
     den = (mu_x * mu_x + mu_y * mu_y + c1) * (sigma_x + sigma_y + c2)
-    return num / den
+    return tf.reshape(num / den, shape)
 
 
 def photometric_error(image, reconstruction, alpha: float = 0.85) -> tf.Tensor:

@@ -54,6 +54,31 @@ def test_ssim_gradient_matches_finite_differences():
     np.testing.assert_allclose(theory[0], numeric[0], atol=1e-6)
 
 
+@pytest.mark.parametrize("jit", [False, True])
+@pytest.mark.parametrize("size", [(2, 2, 3), (3, 2, 1), (2, 5, 2), (4, 3, 3)])
+def test_ssim_smallest_sizes_and_xla_match_numpy(size, jit):
+    """The reflect padding and its hand-written adjoint index rows and pixel columns of the
+    merged ``[N, H, W*C]`` view: check the sizes where the mirrored rows/columns coincide."""
+    rng = np.random.default_rng(2)
+    x = tf.constant(rng.random((2,) + size))
+    y = tf.constant(rng.random((2,) + size))
+    weights = tf.constant(rng.normal(size=(2,) + size))
+
+    @tf.function(jit_compile=jit)
+    def value_and_grad(v):
+        with tf.GradientTape() as tape:
+            tape.watch(v)
+            s = losses.ssim(x, v)
+            total = tf.reduce_sum(s * weights)
+        return s, tape.gradient(total, v)
+
+    s, grad = value_and_grad(y)
+    np.testing.assert_allclose(s.numpy(), _numpy_ssim(x.numpy(), y.numpy()), atol=1e-10)
+    numeric = tf.test.compute_gradient(
+        lambda v: tf.reduce_sum(losses.ssim(x, v) * weights), [y], delta=1e-6)[1][0]
+    np.testing.assert_allclose(grad.numpy().ravel(), numeric.ravel(), atol=1e-6)
+
+
 def test_photometric_error_values():
     rng = np.random.default_rng(2)
     x = rng.random((2, 6, 7, 3)).astype(np.float32)
