@@ -47,6 +47,7 @@ import tensorflow as tf
 
 from . import geometry
 from .errors import STError
+from .layers import convolutions_only
 from .observability import unknown_observability
 from .rundir import RunDir, staged_dir
 
@@ -181,7 +182,9 @@ class DepthMotionModule(tf.Module):
         Frozen because the LiteRT converter kept this model's Keras 3 variables (which share
         one name per layer type) as resource variables: the interpreter then reads
         uninitialised ones and every output is NaN. The frozen graph is variable-free, so the
-        converters see plain constants, and the wrapper restores the named outputs.
+        converters see plain constants, and the wrapper restores the named outputs. Traced with
+        convolutions on every map size (:func:`st_monodepth.layers.convolutions_only`), which
+        the converters quantise.
         """
         from tensorflow.python.framework.convert_to_constants import \
             convert_variables_to_constants_v2
@@ -191,7 +194,8 @@ class DepthMotionModule(tf.Module):
         out = {}
         for name, (fn, inputs) in graphs.items():
             specs = [tf.TensorSpec.from_spec(spec, n) for n in inputs]
-            concrete = tf.function(fn, autograph=False).get_concrete_function(*specs)
+            with convolutions_only(self.model):
+                concrete = tf.function(fn, autograph=False).get_concrete_function(*specs)
             frozen = convert_variables_to_constants_v2(concrete)
             out[name] = (tf.function(_with_structure(frozen, concrete.structured_outputs),
                                      input_signature=specs, autograph=False), specs)

@@ -46,8 +46,28 @@ AVX-512 Xeon), so the default ``formulation="auto"`` runs TensorFlow's transpose
 there (``"transpose"``) and the forward form elsewhere. The choice is made when the graph is
 traced: a SavedModel, LiteRT or ONNX export carries the formulation of the process that
 exported it.
+
+Convolutions on small maps
+--------------------------
+A convolution whose output map has at most ``MATMUL_MAX_PIXELS`` pixels per image (the
+encoder's last blocks, the motion layers, the first decoder layers: 1x4 and 2x8 maps in the
+cpu preset) runs as one matmul of its k x k shifted slices, concatenated along the channels,
+with the kernel reshaped to ``[k k C_in, C_out]`` (``SmallMapConv2D``, and ``Deconv2D``'s
+stride-1 forward form). Same multiply-adds, same variables; outputs equal to float rounding.
+Why: on such maps XLA's CPU backend falls back to a naive convolution loop and transposes the
+kernel for the input gradient (3-4 ms per 3x3x256x256 kernel), and TensorFlow's kernels carry
+per-call overheads that dwarf the arithmetic. Forward + backward of a 3x3 256->256 conv on
+8x1x4 maps took 9.2 ms as a convolution and 1.7 ms as a matmul under XLA (7.5 against 2.8 ms
+without), on 8x2x8 maps 3.9 against 3.5 ms; from 4x16 on the convolution is as fast or faster
+(AMD EPYC, AVX2). The choice needs static spatial sizes; a map of unknown size at trace time
+(a SavedModel traced for any image size) runs the convolution. The fixed-size graphs for LiteRT
+and ONNX are traced with convolutions throughout (``convolutions_only``): their converters map
+convolutions to their own kernels and quantise their weights, which a matmul over patches of a
+reshaped kernel escaped (the int8 LiteRT file kept those weights in float).
 """
 from __future__ import annotations
+
+import contextlib
 
 import keras
 import tensorflow as tf
@@ -56,6 +76,42 @@ from .runtime import onednn_enabled
 
 # How Deconv2D computes (module docstring): "auto" picks one of the other two by onednn_enabled().
 DECONV_FORMULATIONS = ("auto", "forward", "transpose")
+# Output maps of at most this many pixels per image are convolved as one matmul (docstring).
+MATMUL_MAX_PIXELS = 16
+
+
+def same_padding(size: int, kernel_size: int, stride: int) -> list[int]:
+    """``[before, after]`` zero padding of a "same" convolution along one axis (TensorFlow's
+    rule: the odd pixel goes after)."""
+    total = max((-(-size // stride) - 1) * stride + kernel_size - size, 0)
+    return [total // 2, total - total // 2]
+
+
+def conv2d_small(inputs, kernel, strides, pads, max_pixels: int = MATMUL_MAX_PIXELS):
+    """``tf.nn.conv2d`` with explicit zero padding, as a matmul over patches on small maps.
+
+    ``inputs [B, H, W, C_in]``, ``kernel [kh, kw, C_in, C_out]``, ``strides (sh, sw)``,
+    ``pads [[top, bottom], [left, right]]`` -> ``[B, H', W', C_out]``. When the static output
+    map has at most ``max_pixels`` pixels, the kh*kw shifted (strided) slices of the padded
+    input are concatenated to ``[B, H', W', kh kw C_in]`` and multiplied by the kernel reshaped
+    to ``[kh kw C_in, C_out]`` (module docstring); otherwise, or with unknown sizes, it is one
+    ``tf.nn.conv2d``.
+    """
+    kh, kw, c_in, c_out = kernel.shape
+    (sh, sw), (ph, pw) = strides, pads
+    h, w = inputs.shape[1], inputs.shape[2]
+    if h is None or w is None:
+        return tf.nn.conv2d(inputs, kernel, [1, sh, sw, 1], [[0, 0], ph, pw, [0, 0]])
+    ho = (h + sum(ph) - kh) // sh + 1
+    wo = (w + sum(pw) - kw) // sw + 1
+    if ho * wo > max_pixels:
+        return tf.nn.conv2d(inputs, kernel, [1, sh, sw, 1], [[0, 0], ph, pw, [0, 0]])
+    padded = tf.pad(inputs, [[0, 0], ph, pw, [0, 0]])
+    patches = tf.concat([padded[:, i:i + (ho - 1) * sh + 1:sh, j:j + (wo - 1) * sw + 1:sw]
+                         for i in range(kh) for j in range(kw)], axis=-1)
+    flat = tf.reshape(patches, [-1, kh * kw * c_in])
+    out = tf.matmul(flat, tf.reshape(kernel, [kh * kw * c_in, c_out]))
+    return tf.reshape(out, tf.stack([tf.shape(inputs)[0], ho, wo, c_out]))
 
 
 def _check_even(height, width, what: str) -> None:
@@ -173,13 +229,15 @@ class Deconv2D(keras.layers.Conv2DTranspose):
     Supports what the decoder uses: ``padding="same"``, square strides 1 or 2, no dilation, no
     ``output_padding``, channels last; anything else is rejected when the layer is made.
     Input ``[B, h, w, C_in]`` -> ``[B, s h, s w, filters]``. ``formulation``: one of
-    :data:`DECONV_FORMULATIONS`.
+    :data:`DECONV_FORMULATIONS`. In the forward form, output maps of at most
+    ``matmul_max_pixels`` pixels are computed as a matmul (:func:`conv2d_small`).
     """
 
     def __init__(self, filters, kernel_size, strides=1, padding="same", formulation="auto",
-                 **kwargs):
+                 matmul_max_pixels: int = MATMUL_MAX_PIXELS, **kwargs):
         super().__init__(filters, kernel_size, strides=strides, padding=padding, **kwargs)
         self.formulation = formulation
+        self.matmul_max_pixels = int(matmul_max_pixels)
         problems = []
         if formulation not in DECONV_FORMULATIONS:
             problems.append(f"formulation={formulation!r} (one of {list(DECONV_FORMULATIONS)})")
@@ -205,7 +263,7 @@ class Deconv2D(keras.layers.Conv2DTranspose):
             p = (k - 1) // 2
             pads.append([k - 1 - p, p])
         flipped = tf.transpose(tf.reverse(kernel, [0, 1]), [0, 1, 3, 2])
-        return tf.nn.conv2d(inputs, flipped, 1, pads + [[0, 0]])
+        return conv2d_small(inputs, flipped, (1, 1), pads[1:], self.matmul_max_pixels)
 
     def _stride2(self, inputs, kernel):
         (kh, kw) = self.kernel_size
@@ -222,13 +280,14 @@ class Deconv2D(keras.layers.Conv2DTranspose):
                 taps = tf.gather(tf.gather(as_conv, rows[ry], axis=0), cols[rx], axis=1)
                 pad_h = [-row_first[ry], len(rows[ry]) - 1 + row_first[ry]]
                 pad_w = [-col_first[rx], len(cols[rx]) - 1 + col_first[rx]]
-                phases.append(tf.nn.conv2d(inputs, taps, 1,
-                                           [[0, 0], pad_h, pad_w, [0, 0]]))
+                phases.append(conv2d_small(inputs, taps, (1, 1), [pad_h, pad_w],
+                                           self.matmul_max_pixels))
         # depth_to_space reads channel block (ry * 2 + rx) into output pixel (2m+ry, 2n+rx).
         return tf.nn.depth_to_space(tf.concat(phases, axis=-1), 2)
 
     def get_config(self):
-        return {**super().get_config(), "formulation": self.formulation}
+        return {**super().get_config(), "formulation": self.formulation,
+                "matmul_max_pixels": self.matmul_max_pixels}
 
     def uses_forward_convs(self) -> bool:
         """What ``call`` traces now: forward convolutions (True) or TensorFlow's transposed one."""
@@ -244,3 +303,63 @@ class Deconv2D(keras.layers.Conv2DTranspose):
         if self.use_bias:
             y = tf.nn.bias_add(y, tf.cast(self.bias, y.dtype))
         return self.activation(y) if self.activation is not None else y
+
+
+@keras.saving.register_keras_serializable(package="st_monodepth")
+class SmallMapConv2D(keras.layers.Conv2D):
+    """``keras.layers.Conv2D`` (same variables and options) that convolves output maps of at
+    most ``matmul_max_pixels`` pixels as one matmul over patches (:func:`conv2d_small`,
+    module docstring); larger maps, and maps of unknown size, run Keras' convolution.
+
+    Supports ``padding`` "same" or "valid", no dilation, no groups, channels last; anything
+    else is rejected when the layer is made.
+    """
+
+    def __init__(self, filters, kernel_size, matmul_max_pixels: int = MATMUL_MAX_PIXELS,
+                 **kwargs):
+        super().__init__(filters, kernel_size, **kwargs)
+        self.matmul_max_pixels = int(matmul_max_pixels)
+        problems = []                       # Keras itself rejects paddings other than these two
+        if any(r != 1 for r in self.dilation_rate):
+            problems.append(f"dilation_rate={self.dilation_rate}")
+        if self.groups != 1:
+            problems.append(f"groups={self.groups}")
+        if self.data_format != "channels_last":
+            problems.append(f"data_format={self.data_format!r}")
+        if problems:
+            raise ValueError(f"{self.name}: SmallMapConv2D does not support "
+                             + ", ".join(problems))
+
+    def convolution_op(self, inputs, kernel):
+        h, w = inputs.shape[1], inputs.shape[2]
+        if h is None or w is None:
+            return super().convolution_op(inputs, kernel)
+        if self.padding == "same":
+            pads = [same_padding(size, k, s) for size, k, s
+                    in zip((h, w), self.kernel_size, self.strides)]
+        else:
+            pads = [[0, 0], [0, 0]]
+        (kh, kw), (sh, sw) = self.kernel_size, self.strides
+        out_pixels = ((h + sum(pads[0]) - kh) // sh + 1) * ((w + sum(pads[1]) - kw) // sw + 1)
+        if out_pixels > self.matmul_max_pixels:        # Keras' own op, exactly as before
+            return super().convolution_op(inputs, kernel)
+        return conv2d_small(inputs, kernel, self.strides, pads, self.matmul_max_pixels)
+
+    def get_config(self):
+        return {**super().get_config(), "matmul_max_pixels": self.matmul_max_pixels}
+
+
+@contextlib.contextmanager
+def convolutions_only(model: keras.Layer):
+    """Inside the block, ``model``'s ``SmallMapConv2D`` and ``Deconv2D`` layers trace
+    convolutions on maps of every size (no matmuls over patches; module docstring)."""
+    layers = [layer for layer in model._flatten_layers()
+              if isinstance(layer, (SmallMapConv2D, Deconv2D))]
+    saved = [layer.matmul_max_pixels for layer in layers]
+    for layer in layers:
+        layer.matmul_max_pixels = 0
+    try:
+        yield
+    finally:
+        for layer, value in zip(layers, saved):
+            layer.matmul_max_pixels = value

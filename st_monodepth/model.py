@@ -48,6 +48,7 @@ from .accounting import (LayerSpec, architecture_plan, count_parameters, flops_b
                          forward_gflops, motion_feature_width, profiled_flops)
 from .config import PARAMETER_GROUPS, ModelConfig, scaled_widths
 from .geometry import rotation_matrix as _rotation_matrix
+from .layers import SmallMapConv2D
 from .networks.common import (ARCHS, MOTION_FEATURES, Seeds, he, softplus_inverse, validate,
                               validate_motion)
 from .networks.depth import DepthDecoder, DepthEncoder, wire_depth_net as _wire_depth_net
@@ -113,7 +114,7 @@ class STMonoDepth(keras.Model):
                                     name="pose_cnn")
         self.motion_reduce = None
         if cfg.arch == "combined" and cfg.motion_code_channels > 0:
-            self.motion_reduce = keras.layers.Conv2D(
+            self.motion_reduce = SmallMapConv2D(
                 cfg.motion_code_channels, 1, activation="relu", kernel_initializer=he(seeds),
                 name="motion_code")
         self.init_intrinsics = _draw_initial_intrinsics(cfg, seed)   # fractions of W, H

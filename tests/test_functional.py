@@ -4,10 +4,11 @@ loss; old checkpoints load; the summaries list every layer; the paper-size count
 
 The legacy decoder's ``keras.layers.Conv2DTranspose`` layers compute with TensorFlow's
 transposed-convolution op; the functional decoder's ``Deconv2D`` (same variables) computes the
-same maps with forward convolutions where oneDNN is off, equal only to float rounding. The
-exact comparisons therefore build the legacy model with ``Deconv2D`` in its place (``pair``),
-so that they test the rewrite's wiring, casts and checkpoint layout;
-``test_decoder_equals_keras_transposed_convs`` compares with the original layer, to float32
+same maps with forward convolutions where oneDNN is off, and ``SmallMapConv2D`` computes the
+convolutions of small maps as matmuls: equal only to float rounding. The exact comparisons
+therefore build the legacy model with these two layers in place of Keras' (``pair``), so that
+they test the rewrite's wiring, casts and checkpoint layout;
+``test_new_layers_equal_keras_layers`` compares with the original layers, to float32
 rounding."""
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ import tensorflow as tf
 
 from st_monodepth import losses
 from st_monodepth.config import Config, LossConfig, ModelConfig
-from st_monodepth.layers import Deconv2D
+from st_monodepth.layers import Deconv2D, SmallMapConv2D
 from st_monodepth.model import build_model, count_parameters
 
 from legacy_model import build_legacy_model
@@ -62,9 +63,11 @@ def _perturb_alike(*models, scale=0.3, seed=0):
 
 @pytest.fixture
 def legacy_with_deconv2d(monkeypatch):
-    """Legacy models built while this fixture is active use ``Deconv2D`` where they name
-    ``keras.layers.Conv2DTranspose`` (module docstring)."""
+    """Legacy models built while this fixture is active use ``Deconv2D`` and
+    ``SmallMapConv2D`` where they name ``keras.layers.Conv2DTranspose`` and
+    ``keras.layers.Conv2D`` (module docstring)."""
     monkeypatch.setattr(keras.layers, "Conv2DTranspose", Deconv2D)
+    monkeypatch.setattr(keras.layers, "Conv2D", SmallMapConv2D)
 
 
 @pytest.fixture(params=list(VARIANTS))
@@ -76,19 +79,22 @@ def pair(request, legacy_with_deconv2d):
 
 
 @pytest.mark.parametrize("name", ["combined_flatten", "separate_one_scale"])
-def test_decoder_equals_keras_transposed_convs(name):
-    """The legacy model as it was frozen (TensorFlow's transposed convolutions) against the
-    functional one: the disparities agree to float32 rounding, the motion exactly."""
+def test_new_layers_equal_keras_layers(name):
+    """The legacy model as it was frozen (Keras' convolutions and TensorFlow's transposed
+    ones) against the functional one: outputs agree to float32 rounding."""
     cfg = _cfg(name)
     old, new = build_legacy_model(cfg, H, W, seed=3), build_model(cfg, H, W, seed=3)
-    assert not any(isinstance(layer, Deconv2D) for layer in old.decoder._flatten_layers())
+    assert not any(isinstance(layer, (Deconv2D, SmallMapConv2D))
+                   for layer in old._flatten_layers())
+    assert any(isinstance(layer, SmallMapConv2D) for layer in new._flatten_layers())
     _perturb_alike(old, new)
     x = _frames(2, 3, seed=11)
     a, b = old(x, training=False), new(x, training=False)
     for s, (da, db) in enumerate(zip(a["disp"], b["disp"])):
         np.testing.assert_allclose(db.numpy(), da.numpy(), rtol=1e-5, err_msg=f"disp{s}")
     for key in ("rotation", "translation", "intrinsics"):
-        np.testing.assert_array_equal(b[key].numpy(), a[key].numpy(), err_msg=key)
+        np.testing.assert_allclose(b[key].numpy(), a[key].numpy(), rtol=1e-5, atol=1e-7,
+                                   err_msg=key)
 
 
 def test_same_seed_gives_the_same_initial_weights(pair):

@@ -7,7 +7,8 @@ import tensorflow as tf
 import keras
 
 from st_monodepth.bench.steps import count_graph_flops
-from st_monodepth.layers import Deconv2D, MaskedUnpool, MaxPoolMask
+from st_monodepth.layers import (MATMUL_MAX_PIXELS, Deconv2D, MaskedUnpool, MaxPoolMask,
+                                 SmallMapConv2D, conv2d_small, convolutions_only, same_padding)
 
 
 def _reference_unpool(values: np.ndarray, pre_pool: np.ndarray) -> np.ndarray:
@@ -271,6 +272,18 @@ def test_deconv2d_serialises_in_a_keras_model(tmp_path):
     np.testing.assert_array_equal(again(x), model(x))
 
 
+def _op_types_for(layer, shape) -> set[str]:
+    """Op types of the layer's forward and backward graph on inputs of ``shape``."""
+    @tf.function
+    def fn(x):
+        with tf.GradientTape() as tape:
+            tape.watch(x)
+            y = tf.reduce_sum(layer(x))
+        return tape.gradient(y, x)
+    graph = fn.get_concrete_function(tf.TensorSpec(shape, tf.float32)).graph
+    return {op.type for op in graph.get_operations()}
+
+
 def _op_types(layer) -> set[str]:
     fn = tf.function(lambda x: layer(x))
     graph = fn.get_concrete_function(tf.TensorSpec([1, 4, 6, 3], tf.float32)).graph
@@ -290,3 +303,178 @@ def test_deconv2d_auto_runs_the_transposed_op_only_where_onednn_is_on(monkeypatc
         assert ("Conv2D" in ops) is not onednn and ("Conv2DBackpropInput" in ops) is onednn
     assert "Conv2DBackpropInput" in _op_types(Deconv2D(4, 3, formulation="transpose"))
     assert "Conv2DBackpropInput" not in _op_types(Deconv2D(4, 3, formulation="forward"))
+
+
+# --------------------------------------------------------------------------------------------
+# SmallMapConv2D and conv2d_small
+# --------------------------------------------------------------------------------------------
+def _twin_conv(kernel, strides, padding, max_pixels, seed=0, **kwargs):
+    """(keras Conv2D, SmallMapConv2D) with the same random weights, built on 3 channels."""
+    rng = np.random.default_rng(seed)
+    ref = keras.layers.Conv2D(4, kernel, strides=strides, padding=padding, **kwargs)
+    new = SmallMapConv2D(4, kernel, strides=strides, padding=padding,
+                         matmul_max_pixels=max_pixels, **kwargs)
+    for layer in (ref, new):
+        layer.build((None, None, None, 3))
+    weights = [rng.normal(size=w.shape).astype(np.float32) for w in ref.get_weights()]
+    ref.set_weights(weights)
+    new.set_weights(weights)
+    return ref, new
+
+
+@pytest.mark.parametrize("size,strides", [(s, st) for s in (9, 8) for st in (1, 2, 3)])
+@pytest.mark.parametrize("kernel", [1, 2, 3, 4, 5])
+def test_same_padding_follows_tensorflow(size, strides, kernel):
+    x = tf.ones([1, size, 1, 1])
+    k = tf.ones([kernel, 1, 1, 1])
+    pads = same_padding(size, kernel, strides)
+    explicit = tf.nn.conv2d(x, k, [1, strides, 1, 1], [[0, 0], pads, [0, 0], [0, 0]])
+    np.testing.assert_array_equal(explicit, tf.nn.conv2d(x, k, [1, strides, 1, 1], "SAME"))
+
+
+@pytest.mark.parametrize("padding", ["same", "valid"])
+@pytest.mark.parametrize("strides", [1, 2, (1, 2)])
+@pytest.mark.parametrize("kernel", [1, 3, 4, (3, 5)])
+@pytest.mark.parametrize("size", [(1, 4), (2, 8), (5, 7)])
+def test_small_map_conv_equals_the_keras_layer(kernel, strides, padding, size):
+    if padding == "valid" and min(size) < max(np.broadcast_to(kernel, 2)):
+        pytest.skip("the kernel does not fit")
+    ref, new = _twin_conv(kernel, strides, padding, max_pixels=64)
+    x = tf.random.stateless_normal([2, *size, 3], seed=[size[0], size[1]])
+    a, b = ref(x).numpy(), new(x).numpy()
+    assert b.shape == a.shape
+    np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-5 * np.abs(a).max())
+    ops = _op_types_for(new, [1, *size, 3])
+    assert "MatMul" in ops and not {"Conv2D", "Conv2DBackpropInput"} & ops
+
+
+def test_small_map_conv_keeps_the_convolution_above_the_threshold():
+    """16 output pixels or fewer -> matmul; more -> Keras' convolution, exactly as before."""
+    ref, new = _twin_conv(3, 1, "same", max_pixels=16)
+    assert "MatMul" in _op_types_for(new, [1, 4, 4, 3])
+    ops = _op_types_for(new, [1, 4, 5, 3])
+    assert "Conv2D" in ops and "MatMul" not in ops
+    x = tf.random.stateless_normal([2, 4, 5, 3], seed=[1, 2])
+    np.testing.assert_array_equal(new(x), ref(x))
+
+
+@pytest.mark.parametrize("strides", [1, 2])
+def test_small_map_conv_gradients_equal_the_keras_layer(strides):
+    ref, new = _twin_conv(3, strides, "same", max_pixels=64, seed=1)
+    x = tf.random.stateless_normal([2, 4, 6, 3], seed=[4, 2])
+    upstream = tf.random.stateless_normal([2, 4 // strides, 6 // strides, 4], seed=[5, 2])
+    grads = []
+    for layer in (ref, new):
+        with tf.GradientTape() as tape:
+            tape.watch(x)
+            y = tf.reduce_sum(layer(x) * upstream)
+        grads.append(tape.gradient(y, [x, layer.kernel, layer.bias]))
+    for a, b, name in zip(*grads, ("input", "kernel", "bias")):
+        np.testing.assert_allclose(b.numpy(), a.numpy(), rtol=1e-4,
+                                   atol=1e-5 * np.abs(a.numpy()).max(), err_msg=name)
+
+
+def _flops_by_op_type(concrete_fn) -> dict[str, int]:
+    """The FLOP statistics the profiler (and so the bench) counts, summed by op type."""
+    from tensorflow.python.framework import ops
+    graph, out = concrete_fn.graph, {}
+    for op in graph.get_operations():
+        try:
+            value = ops.get_stats_for_node_def(graph, op.node_def, "flops").value
+        except LookupError:                   # no FLOP statistic registered for this op
+            continue
+        if value:
+            out[op.type] = out.get(op.type, 0) + int(value)
+    return out
+
+
+def test_small_map_conv_counts_the_same_flops():
+    """The bench's achieved fraction counts FLOPs from the graph: the matmuls over patches
+    must register the convolution's multiply-adds, forward and backward. (The matmul form adds
+    an AddN of the patch slices' gradients, elementwise and counted too: 9 adds per input
+    element, negligible next to the multiply-adds of a real layer.)"""
+    counts = []
+    for layer in _twin_conv(3, 2, "same", max_pixels=64):
+        @tf.function
+        def step(x, layer=layer):
+            with tf.GradientTape() as tape:
+                tape.watch(x)
+                y = tf.reduce_sum(layer(x))
+            return tape.gradient(y, [x, layer.kernel])
+        counts.append(_flops_by_op_type(step.get_concrete_function(
+            tf.TensorSpec([2, 4, 8, 3], tf.float32))))
+    conv = sum(v for k, v in counts[0].items() if k.startswith("Conv2D"))
+    assert conv > 0 and counts[1]["MatMul"] == conv
+    assert not any(k.startswith("Conv2D") for k in counts[1])
+
+
+@pytest.mark.parametrize("jit", [False, True])
+def test_small_map_conv_dynamic_size_and_xla(jit):
+    """Unknown sizes at trace time run the convolution; known small ones the matmul, also
+    under XLA."""
+    ref, new = _twin_conv(3, 2, "same", max_pixels=64)
+    dynamic = tf.function(lambda x: new(x), jit_compile=jit,
+                          input_signature=[tf.TensorSpec([None, None, None, 3], tf.float32)])
+    static = tf.function(lambda x: new(x), jit_compile=jit)
+    for shape in ((1, 4, 6, 3), (3, 5, 2, 3)):
+        x = tf.random.stateless_normal(shape, seed=[1, shape[0]])
+        for fn in (dynamic, static):
+            np.testing.assert_allclose(fn(x).numpy(), ref(x).numpy(), rtol=1e-5, atol=1e-5)
+
+
+def test_small_map_conv_keeps_the_bfloat16_policy():
+    layer = SmallMapConv2D(4, 3, strides=2, padding="same", dtype="mixed_bfloat16")
+    out = layer(tf.ones([1, 4, 4, 3]))
+    assert out.dtype == tf.bfloat16 and layer.kernel.dtype == tf.float32
+
+
+@pytest.mark.parametrize("kwargs,named", [
+    (dict(dilation_rate=2), "dilation_rate"), (dict(groups=3, filters=3), "groups"),
+    (dict(data_format="channels_first"), "data_format")])
+def test_small_map_conv_rejects_what_it_does_not_compute(kwargs, named):
+    args = dict(filters=4, kernel_size=3) | kwargs
+    with pytest.raises(ValueError, match=f"conv.*{named}"):
+        SmallMapConv2D(name="conv", **args)
+
+
+def test_small_map_conv_serialises_in_a_keras_model(tmp_path):
+    inp = keras.Input((4, 6, 3))
+    model = keras.Model(inp, SmallMapConv2D(2, 3, strides=2, padding="same", name="c",
+                                            matmul_max_pixels=8)(inp))
+    path = tmp_path / "c.keras"
+    model.save(path)
+    again = keras.saving.load_model(path)
+    assert isinstance(again.get_layer("c"), SmallMapConv2D)
+    assert again.get_layer("c").matmul_max_pixels == 8
+    x = tf.random.stateless_normal([2, 4, 6, 3], seed=[3, 3])
+    np.testing.assert_array_equal(again(x), model(x))
+
+
+def test_deconv2d_small_maps_run_as_a_matmul():
+    ref, new = _twin_transposed(3, 1)
+    assert "MatMul" in _op_types_for(new, [1, 2, 4, 3])
+    x = tf.random.stateless_normal([2, 2, 4, 3], seed=[2, 2])
+    np.testing.assert_allclose(new(x).numpy(), ref(x).numpy(), rtol=1e-5, atol=1e-5)
+
+
+def test_conv2d_small_matches_conv2d_with_explicit_pads():
+    x = tf.random.stateless_normal([2, 3, 5, 2], seed=[7, 7])
+    k = tf.random.stateless_normal([3, 2, 2, 4], seed=[8, 8])
+    pads = [[2, 0], [1, 3]]
+    ref = tf.nn.conv2d(x, k, [1, 2, 1, 1], [[0, 0], *pads, [0, 0]])
+    np.testing.assert_allclose(conv2d_small(x, k, (2, 1), pads, max_pixels=100).numpy(),
+                               ref.numpy(), rtol=1e-5, atol=1e-6)
+
+
+def test_convolutions_only_traces_convolutions_and_restores_the_threshold():
+    inp = keras.Input((2, 4, 3))
+    conv = SmallMapConv2D(4, 3, padding="same", name="c")
+    deconv = Deconv2D(4, 3, formulation="forward", name="d")
+    model = keras.Model(inp, deconv(conv(inp)))
+    shape = [1, 2, 4, 3]
+    assert "MatMul" in _op_types_for(model, shape)
+    with convolutions_only(model):
+        ops = _op_types_for(model, shape)
+        assert "MatMul" not in ops and "Conv2D" in ops
+    assert conv.matmul_max_pixels == deconv.matmul_max_pixels == MATMUL_MAX_PIXELS
+    assert "MatMul" in _op_types_for(model, shape)

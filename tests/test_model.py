@@ -203,7 +203,9 @@ def test_analytic_flops_match_tf_profiler(models):
     """forward_gflops counts convolutions and bias adds; tf.profiler on the traced depth()
     graph must agree exactly on those ops, and they must be ~all of its total."""
     counted = profiled_flops(models["separate"], H, W)
-    conv_like = sum(counted.get(k, 0) for k in ("Conv2D", "Conv2DBackpropInput", "BiasAdd"))
+    # MatMul: SmallMapConv2D convolves the smallest maps as a matmul over patches.
+    conv_like = sum(counted.get(k, 0)
+                    for k in ("Conv2D", "Conv2DBackpropInput", "MatMul", "BiasAdd"))
     assert conv_like == pytest.approx(forward_gflops(small("separate"), H, W) * 1e9, rel=1e-9)
     assert conv_like / sum(counted.values()) > 0.99
     fb = flops_breakdown(small("separate"), H, W)

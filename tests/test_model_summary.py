@@ -66,11 +66,11 @@ def test_layer_tables(capsys, monkeypatch):
     assert f"Total params: {counts['encoder'] + counts['decoder']:,}" in depth
     assert f"Total params: {counts['encoder'] + counts['heads']:,}" in motion
     # block4_conv_s1: 3x3, 64 -> 64 channels at 1/16 of 32x64; motion_code 1x1 64 -> 8.
-    row = next(line for line in depth.splitlines() if "block4_conv_s1 (Conv2D)" in line)
+    row = next(line for line in depth.splitlines() if "block4_conv_s1 (SmallMapConv2D)" in line)
     assert "(None, 2, 4, 64)" in row and f"{3 * 3 * 64 * 64 + 64:,}" in row
     for name in ("block3_maxmask (MaxPoolMask)", "block2_unpool (MaskedUnpool)", "disp0 ("):
         assert name in depth
-    assert "motion_code (Conv2D)" in motion and "intrinsics (PixelIntrinsics)" in motion
+    assert "motion_code (SmallMapConv2D)" in motion and "intrinsics (PixelIntrinsics)" in motion
     assert "(None, 2, 4, 8)" in motion
 
 
@@ -83,4 +83,4 @@ def test_layer_rows_json(capsys):
     assert sum(r["params"] for r in rows["depth_net"]) == out["encoder"] + out["decoder"]
     assert sum(r["params"] for r in rows["motion_net"]) == out["pose_cnn"] + out["heads"]
     first = next(r for r in rows["motion_net"] if r["name"] == "conv1")
-    assert first["type"] == "Conv2D" and first["output_shape"] == [None, 16, 32, 16]
+    assert first["type"] == "SmallMapConv2D" and first["output_shape"] == [None, 16, 32, 16]

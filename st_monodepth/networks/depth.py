@@ -26,7 +26,7 @@ from typing import Any
 import keras
 import numpy as np
 
-from ..layers import Deconv2D, MaskedUnpool, MaxPoolMask
+from ..layers import Deconv2D, MaskedUnpool, MaxPoolMask, SmallMapConv2D
 from .common import LayerGroup, Seeds, he, keep
 
 DISP_KERNEL = 3
@@ -51,11 +51,11 @@ class DepthEncoder(LayerGroup):
         self.widths, self.kernels = tuple(widths), tuple(kernels)
         strided, convs = [], []
         for i, (c, k) in enumerate(zip(self.widths, self.kernels), start=1):
-            strided.append(keras.layers.Conv2D(
+            strided.append(SmallMapConv2D(
                 c, k, strides=2, padding="same", activation="relu",
                 kernel_initializer=he(seeds), name=f"block{i}_conv_s2"))
             # No activation here: the pre-activation is what the max-pool mask reads.
-            convs.append(keras.layers.Conv2D(
+            convs.append(SmallMapConv2D(
                 c, k, strides=1, padding="same", kernel_initializer=he(seeds),
                 name=f"block{i}_conv_s1"))
         self.strided, self.convs = keep(self, strided), keep(self, convs)
@@ -124,7 +124,7 @@ class DepthDecoder(LayerGroup):
         self.concats, self.upsamples = keep(self, concats), keep(self, ups)
         # Sigmoid outputs in float32 whatever the policy: the losses need the precision. The
         # attribute is disp{s} (the checkpoint key); the layer name is free for the output.
-        self.heads = keep(self, [keras.layers.Conv2D(
+        self.heads = keep(self, [SmallMapConv2D(
             2, DISP_KERNEL, padding="same", activation="sigmoid", dtype="float32",
             kernel_initializer=keras.initializers.GlorotUniform(seed=seeds()),
             bias_initializer=keras.initializers.Constant(self.init_logit),

@@ -13,6 +13,7 @@ import keras
 import numpy as np
 import tensorflow as tf
 
+from ..layers import SmallMapConv2D
 from .common import LayerGroup, Seeds, he, keep
 
 HEADS = ("translation", "rotation", "intrinsics")
@@ -38,8 +39,8 @@ class PoseCNN(LayerGroup):
         super().__init__(**kwargs)
         self.widths, self.kernels = tuple(widths), tuple(kernels)
         self.convs = keep(self, [
-            keras.layers.Conv2D(c, k, strides=2, padding="same", activation="relu",
-                                kernel_initializer=he(seeds), name=f"conv{i}")
+            SmallMapConv2D(c, k, strides=2, padding="same", activation="relu",
+                           kernel_initializer=he(seeds), name=f"conv{i}")
             for i, (c, k) in enumerate(zip(self.widths, self.kernels), start=1)])
         self.stack = keras.layers.Concatenate(name="pose_pair")
         self.pool = keras.layers.GlobalAveragePooling2D(name="pose_gap")
