@@ -307,7 +307,8 @@ def test_train_on_kitti_root_sets_the_steps_from_epochs_in_a_copy(synthetic_root
 @pytest.mark.slow   # XLA's compile alone is ~30 s here
 def test_xla_compiled_step_matches_the_graph_step(synthetic_root):
     """The whole step (network, loss, gradients, gated update) compiles with XLA: the
-    network has no argmax ops left."""
+    network has no argmax ops left. A non-finite batch leaves the weights and Adam's state
+    untouched in both (with XLA the gate is a cond between the compiled compute and update)."""
     cfg = tiny_config()
     ds = kitti.RawDataset(synthetic_root / "raw", synthetic_root / "splits" / "train_files.txt",
                           cfg.data.src_offsets)
@@ -320,6 +321,13 @@ def test_xla_compiled_step_matches_the_graph_step(synthetic_root):
         terms, _, finite = step(batch, 1.0)
         assert bool(finite)
         results.append((float(terms["loss"]), [v.numpy() for v in model.trainable_variables]))
+        state = [v.numpy() for opt, _ in step.optimizers for v in opt.variables]
+        poisoned = {**batch, "left": tf.fill(tf.shape(batch["left"]), np.nan)}
+        assert not bool(step(poisoned, 1.0)[2])
+        for before, v in zip(results[-1][1], model.trainable_variables):
+            np.testing.assert_array_equal(v.numpy(), before, err_msg=v.path)
+        for before, v in zip(state, [v for opt, _ in step.optimizers for v in opt.variables]):
+            np.testing.assert_array_equal(v.numpy(), before, err_msg=v.path)
     (l0, w0), (l1, w1) = results
     assert abs(l0 - l1) <= 1e-4 * max(1.0, abs(l0))
     # Adam's first step is lr * sign(g): where XLA's round-off flips the sign of a near-zero

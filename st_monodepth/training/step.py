@@ -54,14 +54,16 @@ class TrainStep:
     Two ways to gate the update on a finite loss and gradient:
 
     * one device (the default strategy): a single ``tf.function`` whose ``tf.cond`` skips
-      ``optimizer.apply``, so a step is one graph call with no host round trip;
+      ``optimizer.apply``, so a step is one graph call with no host round trip (with
+      ``jit_compile`` the compute and the update are two XLA clusters on either side of it);
     * mirrored / multi-worker: the update runs as a second ``strategy.run`` only when the
       host has seen a finite step, because a ``tf.cond`` around ``optimizer.apply`` cannot
       cross the optimiser's synchronisation point inside a replica context (MirroredStrategy
       refuses it). Applying zeros instead would still move Adam's moments.
 
     ``jit_compile`` compiles the step with XLA (the network has no argmax ops, see
-    :mod:`st_monodepth.layers`).
+    :mod:`st_monodepth.layers`), as one cluster for forward, loss and gradients and one for
+    the update.
     """
 
     def __init__(self, model, optimizers, cfg: Config, strategy: tf.distribute.Strategy,
@@ -71,8 +73,17 @@ class TrainStep:
         jit = cfg.train.jit_compile if jit_compile is None else bool(jit_compile)
         self.single_device = strategy.num_replicas_in_sync == 1 and not isinstance(
             strategy, (tf.distribute.MirroredStrategy, tf.distribute.MultiWorkerMirroredStrategy))
-        if self.single_device:
-            self._step = tf.function(self._fused_step, jit_compile=jit, reduce_retracing=True)
+        if self.single_device and jit:
+            # XLA compiles the compute and the update as two clusters, and the finiteness gate
+            # is a TensorFlow cond between them. One cluster with the cond inside had XLA turn
+            # the cond into selects and copy every variable and Adam moment first (153 copies,
+            # ~34 ms of a 0.25 s cpu-preset step on an AMD EPYC).
+            self._compute_xla = tf.function(self._replica_compute, jit_compile=True,
+                                            reduce_retracing=True)
+            self._apply_xla = tf.function(self._replica_apply, jit_compile=True)
+            self._step = tf.function(self._gated_step, jit_compile=False, reduce_retracing=True)
+        elif self.single_device:
+            self._step = tf.function(self._fused_step, jit_compile=False, reduce_retracing=True)
         else:
             self._compute = tf.function(self._distributed_compute, jit_compile=jit,
                                         reduce_retracing=True)
@@ -119,6 +130,16 @@ class TrainStep:
 
         def apply():
             self._replica_apply(grads)
+            return tf.constant(True)
+
+        tf.cond(finite, apply, lambda: tf.constant(False))
+        return terms, intr, finite
+
+    def _gated_step(self, batch, temporal_weight):
+        grads, terms, intr, finite = self._compute_xla(batch, temporal_weight)
+
+        def apply():
+            self._apply_xla(grads)
             return tf.constant(True)
 
         tf.cond(finite, apply, lambda: tf.constant(False))
