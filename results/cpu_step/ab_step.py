@@ -6,7 +6,7 @@ one process, calls alternating (``bench.timing.interleaved_times_ms``):
   inside;
 * ``+ssim``: SSIM on the merged ``[N, H, W*C]`` view (``losses.ssim``, 54c9d05);
 * ``+small_maps``: also maps of <= 16 pixels convolved as matmuls (``SmallMapConv2D``, 93646d8);
-* ``+split_gate``: also compute and update as two XLA clusters (``TrainStep``, the commit after).
+* ``+split_gate``: also compute and update as two XLA clusters (``TrainStep``, 0c4d5ad).
 
 All four start from the same seed and batch (the bench's random one) and give the same loss.
 
