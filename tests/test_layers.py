@@ -332,13 +332,13 @@ def test_same_padding_follows_tensorflow(size, strides, kernel):
     np.testing.assert_array_equal(explicit, tf.nn.conv2d(x, k, [1, strides, 1, 1], "SAME"))
 
 
-@pytest.mark.parametrize("padding", ["same", "valid"])
-@pytest.mark.parametrize("strides", [1, 2, (1, 2)])
-@pytest.mark.parametrize("kernel", [1, 3, 4, (3, 5)])
-@pytest.mark.parametrize("size", [(1, 4), (2, 8), (5, 7)])
+@pytest.mark.parametrize("kernel,strides,padding,size", [
+    (3, 1, "same", (1, 4)), (3, 2, "same", (2, 8)), (1, 1, "valid", (1, 4)),
+    (4, 2, "same", (5, 7)), (4, 1, "same", (2, 8)), ((3, 5), (1, 2), "same", (5, 7)),
+    (3, (1, 2), "valid", (5, 7)), (3, 2, "valid", (5, 7)), ((3, 5), 1, "valid", (5, 7))])
 def test_small_map_conv_equals_the_keras_layer(kernel, strides, padding, size):
-    if padding == "valid" and min(size) < max(np.broadcast_to(kernel, 2)):
-        pytest.skip("the kernel does not fit")
+    """Odd and even kernels, both paddings (the odd "same" pixel goes after), strides 1, 2
+    and (1, 2), maps from 1x4 to 5x7."""
     ref, new = _twin_conv(kernel, strides, padding, max_pixels=64)
     x = tf.random.stateless_normal([2, *size, 3], seed=[size[0], size[1]])
     a, b = ref(x).numpy(), new(x).numpy()

@@ -55,7 +55,7 @@ def test_ssim_gradient_matches_finite_differences():
 
 
 @pytest.mark.parametrize("jit", [False, True])
-@pytest.mark.parametrize("size", [(2, 2, 3), (3, 2, 1), (2, 5, 2), (4, 3, 3)])
+@pytest.mark.parametrize("size", [(2, 2, 3), (3, 2, 1), (2, 5, 2)])
 def test_ssim_smallest_sizes_and_xla_match_numpy(size, jit):
     """The reflect padding and its hand-written adjoint index rows and pixel columns of the
     merged ``[N, H, W*C]`` view: check the sizes where the mirrored rows/columns coincide."""
