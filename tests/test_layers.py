@@ -210,6 +210,11 @@ def test_deconv2d_gradients_equal_the_keras_layer(strides):
     ref, new = _twin_transposed(5, strides, seed=1)
     x = tf.random.stateless_normal([2, 6, 8, 3], seed=[4, 2])
     upstream = tf.random.stateless_normal([2, 6 * strides, 8 * strides, 4], seed=[5, 2])
+    _assert_same_gradients(ref, new, x, upstream)
+
+
+def _assert_same_gradients(ref, new, x, upstream):
+    """Input, kernel and bias gradients of ``sum(layer(x) * upstream)`` agree."""
     grads = []
     for layer in (ref, new):
         with tf.GradientTape() as tape:
@@ -242,8 +247,12 @@ def test_deconv2d_dynamic_size_and_xla(jit):
         np.testing.assert_allclose(fn(x).numpy(), ref(x).numpy(), rtol=1e-5, atol=1e-5)
 
 
-def test_deconv2d_keeps_the_bfloat16_policy():
-    layer = Deconv2D(4, 3, strides=2, formulation="forward", dtype="mixed_bfloat16")
+@pytest.mark.parametrize("make", [
+    lambda: Deconv2D(4, 3, strides=2, formulation="forward", dtype="mixed_bfloat16"),
+    lambda: SmallMapConv2D(4, 3, strides=2, padding="same", dtype="mixed_bfloat16")],
+    ids=["Deconv2D", "SmallMapConv2D"])
+def test_new_layers_keep_the_bfloat16_policy(make):
+    layer = make()
     out = layer(tf.ones([1, 4, 4, 3]))
     assert out.dtype == tf.bfloat16 and layer.kernel.dtype == tf.float32
 
@@ -363,15 +372,7 @@ def test_small_map_conv_gradients_equal_the_keras_layer(strides):
     ref, new = _twin_conv(3, strides, "same", max_pixels=64, seed=1)
     x = tf.random.stateless_normal([2, 4, 6, 3], seed=[4, 2])
     upstream = tf.random.stateless_normal([2, 4 // strides, 6 // strides, 4], seed=[5, 2])
-    grads = []
-    for layer in (ref, new):
-        with tf.GradientTape() as tape:
-            tape.watch(x)
-            y = tf.reduce_sum(layer(x) * upstream)
-        grads.append(tape.gradient(y, [x, layer.kernel, layer.bias]))
-    for a, b, name in zip(*grads, ("input", "kernel", "bias")):
-        np.testing.assert_allclose(b.numpy(), a.numpy(), rtol=1e-4,
-                                   atol=1e-5 * np.abs(a.numpy()).max(), err_msg=name)
+    _assert_same_gradients(ref, new, x, upstream)
 
 
 def _flops_by_op_type(concrete_fn) -> dict[str, int]:
@@ -420,12 +421,6 @@ def test_small_map_conv_dynamic_size_and_xla(jit):
         x = tf.random.stateless_normal(shape, seed=[1, shape[0]])
         for fn in (dynamic, static):
             np.testing.assert_allclose(fn(x).numpy(), ref(x).numpy(), rtol=1e-5, atol=1e-5)
-
-
-def test_small_map_conv_keeps_the_bfloat16_policy():
-    layer = SmallMapConv2D(4, 3, strides=2, padding="same", dtype="mixed_bfloat16")
-    out = layer(tf.ones([1, 4, 4, 3]))
-    assert out.dtype == tf.bfloat16 and layer.kernel.dtype == tf.float32
 
 
 @pytest.mark.parametrize("kwargs,named", [

@@ -126,20 +126,18 @@ class TrainStep:
         return grads, terms, intr, finite
 
     def _fused_step(self, batch, temporal_weight):
-        grads, terms, intr, finite = self._replica_compute(batch, temporal_weight)
-
-        def apply():
-            self._replica_apply(grads)
-            return tf.constant(True)
-
-        tf.cond(finite, apply, lambda: tf.constant(False))
-        return terms, intr, finite
+        return self._gate(self._replica_compute(batch, temporal_weight), self._replica_apply)
 
     def _gated_step(self, batch, temporal_weight):
-        grads, terms, intr, finite = self._compute_xla(batch, temporal_weight)
+        return self._gate(self._compute_xla(batch, temporal_weight), self._apply_xla)
+
+    @staticmethod
+    def _gate(computed, apply_fn):
+        """``apply_fn(grads)`` inside a ``tf.cond`` on the step's finiteness."""
+        grads, terms, intr, finite = computed
 
         def apply():
-            self._apply_xla(grads)
+            apply_fn(grads)
             return tf.constant(True)
 
         tf.cond(finite, apply, lambda: tf.constant(False))
