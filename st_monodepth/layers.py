@@ -204,6 +204,18 @@ class MaskedUnpool(keras.layers.Layer):
         return tf.where(mask, up, tf.zeros([], values.dtype))
 
 
+def _reject_unsupported(layer, problems: list[str]) -> None:
+    """Raise one ValueError naming the layer and everything it cannot compute: ``problems``
+    plus a dilation or a channels-first layout, which neither convolution layer supports."""
+    if any(r != 1 for r in layer.dilation_rate):
+        problems = problems + [f"dilation_rate={layer.dilation_rate}"]
+    if layer.data_format != "channels_last":
+        problems = problems + [f"data_format={layer.data_format!r}"]
+    if problems:
+        raise ValueError(f"{layer.name}: {type(layer).__name__} does not support "
+                         + ", ".join(problems))
+
+
 def _phase_taps(kernel_size: int, pad_before: int) -> tuple[list[list[int]], list[int]]:
     """The taps of a stride-2 transposed convolution along one axis, by output phase.
 
@@ -245,15 +257,9 @@ class Deconv2D(keras.layers.Conv2DTranspose):
             problems.append(f"padding={self.padding!r} (only 'same')")
         if len(set(self.strides)) != 1 or self.strides[0] not in (1, 2):
             problems.append(f"strides={self.strides} (only 1 or 2 on both axes)")
-        if any(r != 1 for r in self.dilation_rate):
-            problems.append(f"dilation_rate={self.dilation_rate}")
         if self.output_padding is not None:
             problems.append(f"output_padding={self.output_padding}")
-        if self.data_format != "channels_last":
-            problems.append(f"data_format={self.data_format!r}")
-        if problems:
-            raise ValueError(f"{self.name}: Deconv2D does not support "
-                             + ", ".join(problems))
+        _reject_unsupported(self, problems)
 
     def _stride1(self, inputs, kernel):
         # y[j] = sum_t x[j + p - t] k[t] with p = (k - 1) // 2 the forward conv's padding
@@ -319,16 +325,8 @@ class SmallMapConv2D(keras.layers.Conv2D):
                  **kwargs):
         super().__init__(filters, kernel_size, **kwargs)
         self.matmul_max_pixels = int(matmul_max_pixels)
-        problems = []                       # Keras itself rejects paddings other than these two
-        if any(r != 1 for r in self.dilation_rate):
-            problems.append(f"dilation_rate={self.dilation_rate}")
-        if self.groups != 1:
-            problems.append(f"groups={self.groups}")
-        if self.data_format != "channels_last":
-            problems.append(f"data_format={self.data_format!r}")
-        if problems:
-            raise ValueError(f"{self.name}: SmallMapConv2D does not support "
-                             + ", ".join(problems))
+        # Keras itself rejects paddings other than "same" and "valid".
+        _reject_unsupported(self, [f"groups={self.groups}"] if self.groups != 1 else [])
 
     def convolution_op(self, inputs, kernel):
         h, w = inputs.shape[1], inputs.shape[2]

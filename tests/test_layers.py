@@ -174,19 +174,24 @@ def test_layers_serialise_in_a_keras_model(tmp_path):
 # --------------------------------------------------------------------------------------------
 # Deconv2D
 # --------------------------------------------------------------------------------------------
-def _twin_transposed(kernel, strides, seed=0, **kwargs):
-    """(keras Conv2DTranspose, Deconv2D computing with forward convs) with the same random
-    weights (bias included, so a wrong phase or padding cannot hide behind zeros), built on 3
-    channels."""
+def _same_random_weights(ref, new, seed):
+    """Build both layers on 3 channels and give them the same random weights."""
     rng = np.random.default_rng(seed)
-    ref = keras.layers.Conv2DTranspose(4, kernel, strides=strides, padding="same", **kwargs)
-    new = Deconv2D(4, kernel, strides=strides, padding="same", formulation="forward", **kwargs)
     for layer in (ref, new):
         layer.build((None, None, None, 3))
     weights = [rng.normal(size=w.shape).astype(np.float32) for w in ref.get_weights()]
     ref.set_weights(weights)
     new.set_weights(weights)
     return ref, new
+
+
+def _twin_transposed(kernel, strides, seed=0, **kwargs):
+    """(keras Conv2DTranspose, Deconv2D computing with forward convs) with the same random
+    weights (bias included, so a wrong phase or padding cannot hide behind zeros), built on 3
+    channels."""
+    ref = keras.layers.Conv2DTranspose(4, kernel, strides=strides, padding="same", **kwargs)
+    new = Deconv2D(4, kernel, strides=strides, padding="same", formulation="forward", **kwargs)
+    return _same_random_weights(ref, new, seed)
 
 
 @pytest.mark.parametrize("strides", [1, 2])
@@ -319,16 +324,10 @@ def test_deconv2d_auto_runs_the_transposed_op_only_where_onednn_is_on(monkeypatc
 # --------------------------------------------------------------------------------------------
 def _twin_conv(kernel, strides, padding, max_pixels, seed=0, **kwargs):
     """(keras Conv2D, SmallMapConv2D) with the same random weights, built on 3 channels."""
-    rng = np.random.default_rng(seed)
     ref = keras.layers.Conv2D(4, kernel, strides=strides, padding=padding, **kwargs)
     new = SmallMapConv2D(4, kernel, strides=strides, padding=padding,
                          matmul_max_pixels=max_pixels, **kwargs)
-    for layer in (ref, new):
-        layer.build((None, None, None, 3))
-    weights = [rng.normal(size=w.shape).astype(np.float32) for w in ref.get_weights()]
-    ref.set_weights(weights)
-    new.set_weights(weights)
-    return ref, new
+    return _same_random_weights(ref, new, seed)
 
 
 @pytest.mark.parametrize("size,strides", [(s, st) for s in (9, 8) for st in (1, 2, 3)])
