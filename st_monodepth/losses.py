@@ -63,16 +63,39 @@ def _merge_columns(images: tf.Tensor) -> tf.Tensor:
 
 def _box3_valid(padded, c: int):
     """Mean of the 3x3 pixel windows of ``[N, H+2, (W+2)*C]`` -> ``[N, H, W*C]``, as two
-    separable sums of shifted slices (about 3x faster forward+backward than ``avg_pool2d``)."""
+    separable sums of shifted slices (about 3x faster forward+backward than ``avg_pool2d``).
+
+    Hand-written gradient: the adjoint of a valid 3x3 mean is the same mean over the gradient
+    zero-padded by two. Autodiff would pad the upstream gradient once per slice (six
+    StridedSliceGrads), and this is the most expensive part of the loss.
+    """
+    @tf.custom_gradient
+    def box(p):
+        def grad(upstream):
+            return _box3_valid_sums(tf.pad(upstream, [[0, 0], [2, 2], [2 * c, 2 * c]]), c)
+        return _box3_valid_sums(p, c), grad
+    return box(padded)
+
+
+def _box3_valid_sums(padded, c: int):
     rows = padded[:, :-2] + padded[:, 1:-1] + padded[:, 2:]
     return (rows[:, :, :-2 * c] + rows[:, :, c:-c] + rows[:, :, 2 * c:]) * (1.0 / 9.0)
 
 
 def _reflect_pad1(x, c: int):
     """Reflect-pad ``[N, H, W*C]`` by one row and one pixel column on each side (the edge
-    itself is not repeated, as ``tf.pad(mode="REFLECT")``) -> ``[N, H+2, (W+2)*C]``."""
-    x = tf.concat([x[:, 1:2], x, x[:, -2:-1]], 1)
-    return tf.concat([x[:, :, c:2 * c], x, x[:, :, -2 * c:-c]], 2)
+    itself is not repeated, as ``tf.pad(mode="REFLECT")``) -> ``[N, H+2, (W+2)*C]``; H and W
+    at least 2.
+
+    Hand-written gradient (:func:`_fold_reflected`): autodiff of the concatenations would
+    split and pad the gradient once per piece.
+    """
+    @tf.custom_gradient
+    def pad(x):
+        rows = tf.concat([x[:, 1:2], x, x[:, -2:-1]], 1)
+        return (tf.concat([rows[:, :, c:2 * c], rows, rows[:, :, -2 * c:-c]], 2),
+                lambda upstream: _fold_reflected(upstream, c))
+    return pad(x)
 
 
 def _fold_reflected(g, c: int):
@@ -84,24 +107,6 @@ def _fold_reflected(g, c: int):
     wc = tf.shape(g)[2] - 4 * c          # (W - 2) * C
     return (rows[:, :, c:-c] + tf.pad(rows[:, :, :c], [[0, 0], [0, 0], [c, wc]])
             + tf.pad(rows[:, :, -c:], [[0, 0], [0, 0], [wc, c]]))
-
-
-def _box3(images, c: int):
-    """3x3 mean of reflect-padded ``[N, H, W*C]`` images (``C`` channels per pixel) -> same
-    shape; H and W at least 2.
-
-    Hand-written gradient: the adjoint of a stride-1 3x3 mean is the same mean over the
-    zero-padded gradient, then the reflected border folded back. Autodiff would instead pad the
-    upstream gradient once per slice (six StridedSliceGrads), and this is the most expensive
-    part of the loss.
-    """
-    @tf.custom_gradient
-    def box(x):
-        def grad(upstream):
-            spread = _box3_valid(tf.pad(upstream, [[0, 0], [2, 2], [2 * c, 2 * c]]), c)
-            return _fold_reflected(spread, c)
-        return _box3_valid(_reflect_pad1(x, c), c), grad
-    return box(images)
 
 
 def ssim(x, y, c1: float = SSIM_C1, c2: float = SSIM_C2) -> tf.Tensor:
@@ -116,13 +121,18 @@ def ssim(x, y, c1: float = SSIM_C1, c2: float = SSIM_C2) -> tf.Tensor:
     y = tf.cast(y, x.dtype)
     shape = tf.shape(x)
     c = int(x.shape[-1])
-    x, y = _merge_columns(x), _merge_columns(y)
-    # One pooling call per statistic, on the images' own C channels: concatenating them to 6
-    # and 9 channels and splitting again made the step's SSIM 2.2x slower (strided copies on a
-    # short inner axis). Statistics of x alone are typically constants (the target image), so
-    # their pools have no backward pass.
-    mu_x, mu_y = _box3(x, c), _box3(y, c)
-    e_xx, e_yy, e_xy = _box3(x * x, c), _box3(y * y, c), _box3(x * y, c)
+    # Padding commutes with the products, so each image is padded once (not once per
+    # statistic) and its gradient folded back once: the concatenations on the innermost axis
+    # are the slowest loops of the loss under XLA. Under XLA this made the cpu preset's
+    # photometric error forward+backward 1.6x faster (40.9 -> 25.8 ms, AMD EPYC; 37.9 -> 32.4
+    # ms without XLA). One pooling call per statistic, on the images' own C channels:
+    # concatenating them to 6 and 9 channels and splitting again made SSIM 2.2x slower
+    # (strided copies on a short inner axis). Statistics of x alone are typically constants
+    # (the target image), so their pools have no backward pass.
+    xp, yp = _reflect_pad1(_merge_columns(x), c), _reflect_pad1(_merge_columns(y), c)
+    mu_x, mu_y = _box3_valid(xp, c), _box3_valid(yp, c)
+    e_xx, e_yy = _box3_valid(xp * xp, c), _box3_valid(yp * yp, c)
+    e_xy = _box3_valid(xp * yp, c)
     sigma_x = e_xx - mu_x * mu_x
     sigma_y = e_yy - mu_y * mu_y
     sigma_xy = e_xy - mu_x * mu_y
