@@ -172,6 +172,19 @@ def test_smoothness_zero_for_constant_and_edge_aware():
     np.testing.assert_allclose(float(terms["smoothness"]), plain + weighted, rtol=1e-5)
 
 
+def test_smoothness_matches_numpy_on_random_maps():
+    # Both directions, two disparity channels, weights from a 3-channel image (eq. 7).
+    rng = np.random.default_rng(5)
+    disp = rng.random((2, 6, 9, 2)).astype(np.float32)
+    image = rng.random((2, 6, 9, 3)).astype(np.float32)
+    wx = np.exp(-np.abs(np.diff(image, axis=2)).mean(-1, keepdims=True))
+    wy = np.exp(-np.abs(np.diff(image, axis=1)).mean(-1, keepdims=True))
+    expected = (np.mean(np.abs(np.diff(disp, axis=2)) * wx)
+                + np.mean(np.abs(np.diff(disp, axis=1)) * wy))
+    np.testing.assert_allclose(float(losses.edge_aware_smoothness(disp, image)), expected,
+                               rtol=1e-5)
+
+
 # -- total loss --------------------------------------------------------------------------------
 
 def _fake(b=2, f=3, h=32, w=64, scales=4, seed=0, disp_value=None, rot_scale=0.01,
