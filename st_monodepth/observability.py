@@ -207,6 +207,10 @@ class SelfDiagnosis:
         self.steps = 0
         # This window's per-step spreads (variance, rad²); a resumed run starts it again.
         self.spreads: collections.deque[float] = collections.deque(maxlen=self.window)
+        # The first step at which a full window had collapsed. Kept after the head moves
+        # again: on the cameras of make intrinsics-recovery a head that collapsed mid-run
+        # moved again only slightly, too late to pin fx (results/motion_code_collapse).
+        self.collapsed_at: int | None = None
 
     def update(self, step: int, stats: dict[str, float]) -> None:
         """``stats``: this step's values of :attr:`FIELDS` and, optionally, of
@@ -217,6 +221,8 @@ class SelfDiagnosis:
             self.values[name] += (float(stats[name]) - self.values[name]) / k
         if self.SPREAD_FIELD in stats:
             self.spreads.append(float(stats[self.SPREAD_FIELD]))
+            if self.collapsed_at is None and self.motion_collapsed():
+                self.collapsed_at = self.steps
 
     def max_spread_rad(self) -> float | None:
         """The largest RMS rotation spread over a step's pairs in the window (rad); None
@@ -230,14 +236,26 @@ class SelfDiagnosis:
                 and self.max_spread_rad() < COLLAPSED_SPREAD_RAD)
 
     def motion_warning(self) -> str | None:
-        """The warning text when :meth:`motion_collapsed`, else None."""
-        if not self.motion_collapsed():
+        """The warning text when :meth:`motion_collapsed` now or at an earlier step of this
+        run (:attr:`collapsed_at`), else None."""
+        if self.collapsed_at is None:
             return None
         spread = self.max_spread_rad()
-        return (f"the pose head predicted the same rotation for every pair (at most "
-                f"{spread:.1e} rad apart over the last {self.window} steps): its motion code has "
-                "collapsed to a constant, so this run learns neither egomotion nor intrinsics "
-                "(results/motion_code_collapse/README.md: a slower encoder, e.g. "
+        if self.motion_collapsed():
+            what = (f"the pose head predicted the same rotation for every pair (at most "
+                    f"{spread:.1e} rad apart over the last {self.window} steps): its motion "
+                    "code has collapsed to a constant, so this run learns neither egomotion "
+                    "nor intrinsics")
+        else:
+            since = ("its spread is not measured again yet since the run resumed"
+                     if spread is None else
+                     f"it has moved since: rotations up to {spread:.1e} rad apart over the "
+                     f"last {self.window} steps")
+            what = (f"the pose head predicted the same rotation for every pair over the "
+                    f"{self.window} steps up to step {self.collapsed_at}: its motion code "
+                    f"collapsed to a constant ({since}), and nothing pinned the intrinsics "
+                    "or the egomotion while it was constant")
+        return (what + " (results/motion_code_collapse/README.md: a slower encoder, e.g. "
                 "train.lr_multipliers={encoder: 0.3, intrinsics: 30.0} with the cpu preset, "
                 "kept the narrow camera's pose head alive).")
 
@@ -263,6 +281,7 @@ class SelfDiagnosis:
             rec[f"verdict_{name}"] = rep[name]["verdict"]
         rec["rotation_spread_max"] = self.max_spread_rad()
         rec["motion_collapsed"] = self.motion_collapsed()
+        rec["motion_collapsed_at"] = self.collapsed_at
         return rec
 
     def restore(self, record: dict[str, Any], step: int) -> None:
@@ -272,6 +291,8 @@ class SelfDiagnosis:
                 self.values[name] = float(record[f"{name}_recent"])
         self.steps = int(step)
         self.spreads.clear()
+        at = record.get("motion_collapsed_at")
+        self.collapsed_at = None if at is None else int(at)
 
 
 def jsonable(value: Any) -> Any:

@@ -91,17 +91,26 @@ def test_a_pose_head_that_answers_every_pair_alike_is_reported_after_a_full_wind
     _feed(d, 1, 1e-11, first=10)
     assert "same rotation for every pair" in d.motion_warning()
     assert d.record(K)["motion_collapsed"] is True
+    assert d.record(K)["motion_collapsed_at"] == 10
     _feed(d, 1, 1.5e-3, first=11)                          # one step of a waking head
-    assert d.motion_warning() is None and d.record(K)["motion_collapsed"] is False
+    assert d.record(K)["motion_collapsed"] is False
     assert d.record(K)["rotation_spread_max"] == pytest.approx(1.5e-3)
+    # The earlier collapse stays in the warning, which says the head has moved since.
+    assert "up to step 10" in d.motion_warning() and "moved since" in d.motion_warning()
     _feed(d, 10, 1e-11, first=12)                          # its window is past
-    assert d.motion_warning() is not None
+    assert "has collapsed to a constant" in d.motion_warning()
+    assert d.record(K)["motion_collapsed_at"] == 10        # the first collapse is kept
     # One pair per replica has no spread to measure; a log without the field restarts it.
     single = obs.SelfDiagnosis(10, 2, W, H, pairs_per_replica=1)
     _feed(single, 20, 0.0)
     assert single.motion_warning() is None
-    d.restore(d.record(K), 21)                             # a resumed run counts again
-    assert d.motion_warning() is None and d.max_spread_rad() is None
+    # A resumed run counts its window again but remembers the step of the collapse.
+    d.restore(d.record(K), 21)
+    assert d.max_spread_rad() is None and "up to step 10" in d.motion_warning()
+    assert "not measured again yet since the run resumed" in d.motion_warning()
+    fresh = obs.SelfDiagnosis(window_steps=10, pairs_per_step=4, width=W, height=H)
+    fresh.restore({}, 21)                                  # a log that predates the field
+    assert fresh.motion_warning() is None
 
 
 def test_a_reports_warnings_are_listed_and_summarised():
