@@ -239,7 +239,9 @@ def _csv(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-# Not slow: test_table2_smoke_reuses_the_table1_run reuses its two runs.
+# Slow (two tiny trainings, ~40 s): test_table2_smoke_reuses_the_table1_run and
+# test_figures_smoke reuse its runs, so they are slow with it.
+@pytest.mark.slow
 def test_table1_smoke(tiny_data, workspace, capsys):
     table1 = script("table1")
     assert table1.main(script_args(tiny_data, workspace, "--post-process")) == 0
@@ -272,6 +274,7 @@ def test_table1_smoke(tiny_data, workspace, capsys):
     assert info["provenance"]["runs"] == 2 and info["provenance"]["machine"]
 
 
+@pytest.mark.slow
 def test_table2_smoke_reuses_the_table1_run(tiny_data, workspace, capsys):
     table2 = script("table2")
     assert table2.main(script_args(tiny_data, workspace)) == 0
@@ -403,6 +406,7 @@ def test_loss_curves_speed_verdict_compares_per_step_and_at_equal_wall_time():
                                     "separate": {"step_s": 0.4}}, faster)
 
 
+@pytest.mark.slow
 def test_figures_smoke(tiny_data, workspace, capsys):
     import cv2
     figures = script("figures")
@@ -411,10 +415,15 @@ def test_figures_smoke(tiny_data, workspace, capsys):
     assert "dense synthetic GT" in out
     img = cv2.imread(str(workspace["results"] / "depth_figure.png"))
     assert img is not None and img.shape[1] > img.shape[0] > 100
+
+
+def test_figures_dilate_sparse_depth_to_the_nearest_point():
+    figures = script("figures")
     assert figures.dilate_sparse(np.array([[0, 10.0, 0], [0, 0, 0], [0, 0, 2.0]]),
                                  3)[1, 1] == pytest.approx(2.0)    # the nearest point wins
 
 
+@pytest.mark.slow
 def test_time_to_learn_scores_every_kept_checkpoint_at_its_wall_time(tiny_data, tmp_path,
                                                                      capsys):
     from st_monodepth.config import Config

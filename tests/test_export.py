@@ -110,7 +110,8 @@ def _write_video(path: Path, frames, fps=10):
     vw.release()
 
 
-@pytest.mark.parametrize("kind", ["folder", "video"])
+# The video form decodes the same frames from an MP4 (8 s): slow.
+@pytest.mark.parametrize("kind", ["folder", pytest.param("video", marks=pytest.mark.slow)])
 def test_infer_writes_depth_trajectory_and_intrinsics(synthetic_root, exported, tmp_path, kind):
     frames = _frames(synthetic_root, 5)
     if kind == "folder":
