@@ -92,6 +92,15 @@ class ModelConfig:
     # reduced to motion_code_channels by a 1x1 conv first (0 = keep all channels).
     motion_features: MotionFeatures = "flatten"
     motion_code_channels: int = 0
+    # Combined arch, training only: the share of the depth decoder's gradient that reaches the
+    # shared encoder through the bottleneck (1 = the plain sum of the losses, 0 = the encoder
+    # learns from the motion heads only). The decoder reads the encoder mostly through its
+    # pooling masks, and its gradient through the bottleneck can shrink the code until the
+    # FC groups see every frame pair alike (results/motion_code_collapse).
+    depth_gradient_to_encoder: float = 1.0
+    # The same for the FC groups' gradient through the code (the temporal term's pose and
+    # intrinsics share).
+    motion_gradient_to_encoder: float = 1.0
     pose_cnn_widths: tuple[int, ...] = (16, 32, 64, 128, 256, 256, 256)   # "separate" only
     pose_cnn_kernels: tuple[int, ...] = (7, 5, 3, 3, 3, 3, 3)
     rotation_scale: float = 0.01      # radians per unit of the rotation FC output
@@ -311,6 +320,20 @@ def _check_combinations(cfg: Config) -> None:
                           "model.intrinsics: 'calibrated' takes K from the calibration; "
                           "use model.intrinsics=learned with per_sequence, or "
                           "model.intrinsics_head=fc with calibrated")
+    check_gradient_shares(m)
+
+
+def check_gradient_shares(m: ModelConfig) -> None:
+    """``model.*_gradient_to_encoder`` must be >= 0 and, unless 1, need the shared encoder."""
+    for key, what in (("depth_gradient_to_encoder", "the depth decoder's"),
+                      ("motion_gradient_to_encoder", "the FC groups'")):
+        share = float(getattr(m, key))
+        if not share >= 0.0:
+            raise ConfigError(f"model.{key} must be >= 0 (the share of {what} gradient that "
+                              f"reaches the encoder), got {getattr(m, key)}")
+        if share != 1.0 and m.arch != "combined":
+            raise ConfigError(f"model.{key}={share} needs arch combined: with arch "
+                              f"{m.arch!r} the depth encoder is not shared")
 
 
 def _set_field(section: Any, section_name: str, key: str, value: Any) -> None:

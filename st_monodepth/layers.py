@@ -167,6 +167,38 @@ class MaxPoolMask(keras.layers.Layer):
 
 
 @keras.saving.register_keras_serializable(package="st_monodepth")
+class GradientScale(keras.layers.Layer):
+    """The identity forward; the gradient that flows back through it is multiplied by
+    ``scale`` (``>= 0``; 0 stops it, 1 is a plain identity).
+
+    Computed as ``stop_gradient(x) + scale * (x - stop_gradient(x))``: the forward value is
+    ``x`` exactly (``x - x`` is an exact zero), so the layer changes no output, only which
+    share of a loss reaches the layers before it. Unlike scaling a whole parameter group's
+    learning rate, this survives Adam's per-variable normalisation when those layers also get
+    gradient by another path.
+    """
+
+    def __init__(self, scale: float = 1.0, **kwargs):
+        kwargs.setdefault("autocast", False)
+        super().__init__(**kwargs)
+        self.scale = float(scale)
+        if not self.scale >= 0.0:
+            raise ValueError(f"{self.name}: the gradient scale must be >= 0, got {scale}")
+
+    def compute_output_spec(self, inputs):
+        return keras.KerasTensor(inputs.shape, dtype=inputs.dtype)
+
+    def call(self, inputs):
+        if self.scale == 1.0:
+            return inputs
+        held = tf.stop_gradient(inputs)
+        return held + tf.cast(self.scale, inputs.dtype) * (inputs - held)
+
+    def get_config(self):
+        return {**super().get_config(), "scale": self.scale}
+
+
+@keras.saving.register_keras_serializable(package="st_monodepth")
 class MaskedUnpool(keras.layers.Layer):
     """Inverse of ``MaxPoolMask``: each value goes back to its window's maximum.
 

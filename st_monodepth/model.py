@@ -48,7 +48,7 @@ from .accounting import (LayerSpec, architecture_plan, count_parameters, flops_b
                          forward_gflops, motion_feature_width, profiled_flops)
 from .config import PARAMETER_GROUPS, ModelConfig, scaled_widths
 from .geometry import rotation_matrix as _rotation_matrix
-from .layers import SmallMapConv2D
+from .layers import GradientScale, SmallMapConv2D
 from .networks.common import (ARCHS, MOTION_FEATURES, Seeds, he, softplus_inverse, validate,
                               validate_motion)
 from .networks.depth import DepthDecoder, DepthEncoder, wire_depth_net as _wire_depth_net
@@ -184,7 +184,13 @@ class STMonoDepth(keras.Model):
     def _wire_frame_net(self) -> keras.Model:
         image = keras.Input((*self._motion_size(), 3), name="image")
         latent, masks = self.encoder.encode(image)
-        outputs = {"disp": self.decoder.decode(latent, masks), "code": self._frame_code(latent)}
+        depth_in, motion_in = (
+            latent if share == 1.0 else GradientScale(share, name=key)(latent)
+            for key, share in (("depth_gradient_to_encoder", self.cfg.depth_gradient_to_encoder),
+                               ("motion_gradient_to_encoder",
+                                self.cfg.motion_gradient_to_encoder)))
+        outputs = {"disp": self.decoder.decode(depth_in, masks),
+                   "code": self._frame_code(motion_in)}
         return keras.Model(image, outputs, name="frame_net")
 
     def _wire_heads_net(self) -> keras.Model:

@@ -40,6 +40,7 @@ def test_overrides_are_typed():
     ("data.augment_flip=3", "expected true/false"),
     ("learning_rate=1", "section.key=value"),
     ("model.init_fx_range=[1, 2, 3]", "expected 2 values"),
+    ("model.motion_gradient_to_encoder=-0.1", "model.motion_gradient_to_encoder must be >= 0"),
 ])
 def test_bad_overrides_name_the_problem(bad, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[")):

@@ -1,14 +1,16 @@
 """MaxPoolMask / MaskedUnpool: placement, the tie rule, gradients, XLA, batch sizes, errors,
 serialisation. Deconv2D against keras.layers.Conv2DTranspose: outputs,
-gradients, FLOPs, dtypes, XLA, rejected arguments."""
+gradients, FLOPs, dtypes, XLA, rejected arguments. GradientScale: exact forward, scaled
+gradient."""
 import numpy as np
 import pytest
 import tensorflow as tf
 import keras
 
 from st_monodepth.bench.steps import count_graph_flops
-from st_monodepth.layers import (MATMUL_MAX_PIXELS, Deconv2D, MaskedUnpool, MaxPoolMask,
-                                 SmallMapConv2D, conv2d_small, convolutions_only, same_padding)
+from st_monodepth.layers import (MATMUL_MAX_PIXELS, Deconv2D, GradientScale, MaskedUnpool,
+                                 MaxPoolMask, SmallMapConv2D, conv2d_small, convolutions_only,
+                                 same_padding)
 
 
 def _reference_unpool(values: np.ndarray, pre_pool: np.ndarray) -> np.ndarray:
@@ -472,3 +474,33 @@ def test_convolutions_only_traces_convolutions_and_restores_the_threshold():
         assert "MatMul" not in ops and "Conv2D" in ops
     assert conv.matmul_max_pixels == deconv.matmul_max_pixels == MATMUL_MAX_PIXELS
     assert "MatMul" in _op_types_for(model, shape)
+
+
+# --------------------------------------------------------------------------------------------
+# GradientScale
+# --------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("jit", [False, True])
+@pytest.mark.parametrize("scale", [0.0, 0.3, 1.0])
+def test_gradient_scale_is_the_identity_forward_and_scales_the_gradient(scale, jit):
+    layer = GradientScale(scale)
+    x = tf.constant(np.random.default_rng(0).normal(size=(2, 3, 5, 4)) * 1e3, tf.float32)
+    w = tf.constant(np.random.default_rng(1).normal(size=(2, 3, 5, 4)), tf.float32)
+
+    @tf.function(jit_compile=jit)
+    def run(x):
+        with tf.GradientTape() as tape:
+            tape.watch(x)
+            y = layer(x)
+            loss = tf.reduce_sum(w * y)
+        return y, tape.gradient(loss, x)
+
+    y, grad = run(x)
+    np.testing.assert_array_equal(y, x)
+    np.testing.assert_allclose(grad, scale * w.numpy(), rtol=1e-6)
+
+
+def test_gradient_scale_rejects_a_negative_scale_and_round_trips():
+    with pytest.raises(ValueError, match=r"grad_share: the gradient scale must be >= 0, got -1"):
+        GradientScale(-1, name="grad_share")
+    clone = GradientScale.from_config(GradientScale(0.25, name="g").get_config())
+    assert (clone.name, clone.scale) == ("g", 0.25)

@@ -277,6 +277,44 @@ def _assert_every_variable_gets_a_gradient(m):
     assert not missing, f"no gradient for {missing}"
 
 
+@pytest.mark.parametrize("key,scaled", [("depth_gradient_to_encoder", "depth"),
+                                        ("motion_gradient_to_encoder", "motion")])
+def test_gradient_share_scales_only_its_paths_gradient_into_the_encoder(models, key, scaled):
+    """Same seed: the same outputs; the named path's loss reaches the encoder scaled by the
+    share (and its own layers unscaled), the other path's loss reaches it unscaled."""
+    x = _frames(2, 2, seed=5)
+    shared = build_model(small("combined", **{key: 0.25}), H, W, seed=0)
+
+    def grads(m, part):
+        with tf.GradientTape() as tape:
+            out = m(x, training=True)
+            loss = (tf.add_n([tf.reduce_sum(d) for d in out["disp"]]) if part == "depth"
+                    else tf.reduce_sum(out["rotation"]) + tf.reduce_sum(out["translation"]))
+        own = m.decoder if part == "depth" else m.rotation_head
+        return out, *tape.gradient(loss, [m.encoder.trainable_variables,
+                                          own.trainable_variables])
+
+    for part in ("depth", "motion"):
+        out1, enc1, own1 = grads(models["combined"], part)
+        out2, enc2, own2 = grads(shared, part)
+        for k in ("rotation", "translation", "intrinsics"):
+            np.testing.assert_array_equal(out1[k], out2[k])
+        for d1, d2 in zip(out1["disp"], out2["disp"]):
+            np.testing.assert_array_equal(d1, d2)
+        ratio = 0.25 if part == scaled else 1.0
+        for g1, g2 in zip(enc1, enc2):
+            np.testing.assert_allclose(g2, ratio * g1.numpy(), rtol=1e-4, atol=1e-8)
+        for g1, g2 in zip(own1, own2):
+            np.testing.assert_allclose(g2, g1, rtol=1e-5, atol=1e-8)
+
+
+def test_gradient_shares_are_checked():
+    with pytest.raises(ValueError, match=r"model.depth_gradient_to_encoder must be >= 0"):
+        build_model(small("combined", depth_gradient_to_encoder=-0.5), H, W)
+    with pytest.raises(ValueError, match=r"motion_gradient_to_encoder=0.5 needs arch combined"):
+        build_model(small("separate", motion_gradient_to_encoder=0.5), H, W)
+
+
 @pytest.mark.parametrize("arch", ["combined", "separate"])
 def test_depth_and_motion_agree_with_call(models, arch):
     m = models[arch]

@@ -5,7 +5,7 @@ import keras
 import numpy as np
 
 from ..config import (ARCHS, INTRINSICS_HEADS, INTRINSICS_MODES, MOTION_FEATURES, ModelConfig,
-                      scaled_widths)
+                      check_gradient_shares, scaled_widths)
 
 
 def validate(cfg: ModelConfig, height: int | None, width: int | None) -> None:
@@ -72,13 +72,15 @@ def validate_intrinsics_head(cfg: ModelConfig) -> None:
 
 
 def validate_motion(cfg: ModelConfig) -> None:
-    """Raise ``ValueError`` for an unknown ``motion_features`` or a negative code width."""
+    """Raise ``ValueError`` for an unknown ``motion_features``, a negative code width, or a
+    gradient share that is negative or set on an arch without a shared encoder."""
     if cfg.motion_features not in MOTION_FEATURES:
         raise ValueError(f"model.motion_features must be one of {MOTION_FEATURES}, got "
                          f"{cfg.motion_features!r}")
     if int(cfg.motion_code_channels) < 0:
         raise ValueError(f"model.motion_code_channels must be >= 0 (0 = keep the bottleneck's "
                          f"channels), got {cfg.motion_code_channels}")
+    check_gradient_shares(cfg)
 
 
 def softplus_inverse(y) -> np.ndarray:
