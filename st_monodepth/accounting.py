@@ -178,9 +178,13 @@ def forward_gflops(cfg: ModelConfig, height: int, width: int) -> float:
 
 def profiled_flops(model, height: int, width: int) -> dict[str, int]:
     """FLOPs of ``model.depth`` on one ``height x width`` image, per op type, as tf.profiler
-    counts them on the traced graph (the independent check of ``flops_breakdown``)."""
+    counts them on the traced graph (the independent check of ``flops_breakdown``), traced
+    with plain convolutions (``layers.convolutions_only``: the layer's FLOPs, not the extra
+    zeros some formulations multiply)."""
+    from .layers import convolutions_only
     fn = tf.function(lambda images: model.depth(images), jit_compile=False)
-    graph = fn.get_concrete_function(tf.TensorSpec([1, height, width, 3], tf.float32)).graph
+    with convolutions_only(model):
+        graph = fn.get_concrete_function(tf.TensorSpec([1, height, width, 3], tf.float32)).graph
     opts = tf.compat.v1.profiler.ProfileOptionBuilder.float_operation()
     opts["output"] = "none"
     logger = tf.get_logger()

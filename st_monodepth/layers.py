@@ -64,12 +64,33 @@ without), on 8x2x8 maps 3.9 against 3.5 ms; from 4x16 on the convolution is as f
 and ONNX are traced with convolutions throughout (``convolutions_only``): their converters map
 convolutions to their own kernels and quantise their weights, which a matmul over patches of a
 reshaped kernel escaped (the int8 LiteRT file kept those weights in float).
+
+Convolutions with two outputs on large maps
+-------------------------------------------
+The disparity layers (3x3, a few channels -> 2, at full and half resolution) ran far below
+the machine's speed: with so few channels the convolution kernels cannot fill a vector
+register. ``SmallMapConv2D`` therefore computes a stride-1 convolution with at most
+``COLUMN_GROUP_MAX_FILTERS`` outputs and ``COLUMN_GROUP_MAX_CHANNELS`` inputs on groups of
+``COLUMN_GROUP`` adjacent columns (``conv2d_column_groups``): the input viewed as
+``[B, H, W/4, 4 C_in]``, a kernel ``[3, 3, 4 C_in, 4 C_out]`` assembled from the layer's own
+kernel and zeros. It does 4x the multiply-adds of that layer, and is still faster.
+Forward + backward on 8 maps, 3x3 to 2 outputs, AMD EPYC (AVX2), median of 15:
+
+| map, inputs | convolution, XLA | column groups, XLA | convolution, no XLA | column groups, no XLA |
+|---|---|---|---|---|
+| 64x256, 8 | 16.1 ms | 8.8 ms | 20.6 ms | 13.3 ms |
+| 32x128, 16 | 5.6 ms | 4.5 ms | 8.3 ms | 6.7 ms |
+| 16x64, 32 | 1.8 ms | 2.8 ms | 4.5 ms | 5.5 ms |
+
+Hence the limit of 16 input channels. ``convolutions_only`` turns this off too, so the
+export graphs and the FLOP counts see the plain convolution.
 """
 from __future__ import annotations
 
 import contextlib
 
 import keras
+import numpy as np
 import tensorflow as tf
 
 from .runtime import onednn_enabled
@@ -78,6 +99,11 @@ from .runtime import onednn_enabled
 DECONV_FORMULATIONS = ("auto", "forward", "transpose")
 # Output maps of at most this many pixels per image are convolved as one matmul (docstring).
 MATMUL_MAX_PIXELS = 16
+# Stride-1 convolutions with at most COLUMN_GROUP_MAX_FILTERS outputs and
+# COLUMN_GROUP_MAX_CHANNELS inputs run on groups of COLUMN_GROUP columns (docstring).
+COLUMN_GROUP = 4
+COLUMN_GROUP_MAX_FILTERS = 2
+COLUMN_GROUP_MAX_CHANNELS = 16
 
 
 def same_padding(size: int, kernel_size: int, stride: int) -> list[int]:
@@ -112,6 +138,51 @@ def conv2d_small(inputs, kernel, strides, pads, max_pixels: int = MATMUL_MAX_PIX
     flat = tf.reshape(patches, [-1, kh * kw * c_in])
     out = tf.matmul(flat, tf.reshape(kernel, [kh * kw * c_in, c_out]))
     return tf.reshape(out, tf.stack([tf.shape(inputs)[0], ho, wo, c_out]))
+
+
+def column_group_taps(kernel_width: int, pad_left: int, group: int) -> tuple[np.ndarray, list[int]]:
+    """Which tap of a ``kernel_width``-wide row each (input group offset, input sub-column,
+    output sub-column) pair uses when columns are gathered in groups of ``group``.
+
+    Returns ``(select, pads)``: ``select [Q, group, group, kernel_width]`` float32 is 1 where
+    output sub-column ``p``'s tap ``dx`` reads sub-column ``r`` of the input group ``q``
+    groups away (``q`` counted from ``-pads[0]``); ``pads`` = ``[left, right]`` zero groups.
+    """
+    offsets = [p + dx - pad_left for p in range(group) for dx in range(kernel_width)]
+    first, last = min(o // group for o in offsets), max(o // group for o in offsets)
+    select = np.zeros((last - first + 1, group, group, kernel_width), np.float32)
+    for p in range(group):
+        for dx in range(kernel_width):
+            o = p + dx - pad_left
+            select[o // group - first, o % group, p, dx] = 1.0
+    return select, [-first, last]
+
+
+def conv2d_column_groups(inputs, kernel, pads, group: int = COLUMN_GROUP):
+    """A stride-1 ``tf.nn.conv2d`` with explicit zero ``pads`` ``[[top, bottom], [left,
+    right]]`` (``left + right = kw - 1``: the width is kept), computed on column groups.
+
+    ``inputs [B, H, W, C_in]`` (W a multiple of ``group``) is viewed, for free, as
+    ``[B, H, W/group, group C_in]``, and convolved with a kernel ``[kh, Q, group C_in, group
+    C_out]`` made from ``kernel [kh, kw, C_in, C_out]`` and zeros (:func:`column_group_taps`)
+    -> ``[B, H', W, C_out]``. The result is the convolution's, up to float rounding; the
+    work is ``Q group / kw`` times larger, but a convolution with 2 outputs and a few
+    inputs runs far below the machine's speed (module docstring), one with 4x both does not.
+    """
+    kh, kw, c_in, c_out = kernel.shape
+    (top, bottom), (left, right) = pads
+    h, w = inputs.shape[1], inputs.shape[2]
+    if left + right != kw - 1 or w % group:
+        raise ValueError(f"column groups need a width-preserving padding and a width divisible "
+                         f"by {group}, got pads {pads} for kernel width {kw} and width {w}")
+    select, group_pads = column_group_taps(kw, left, group)
+    grouped_kernel = tf.reshape(
+        tf.einsum("qrpx,yxco->yqrcpo", tf.constant(select, kernel.dtype), kernel),
+        [kh, select.shape[0], group * c_in, group * c_out])
+    batch = tf.shape(inputs)[0]
+    grouped = tf.reshape(inputs, [batch, h, w // group, group * c_in])
+    out = tf.nn.conv2d(grouped, grouped_kernel, 1, [[0, 0], [top, bottom], group_pads, [0, 0]])
+    return tf.reshape(out, [batch, h + top + bottom - kh + 1, w, c_out])
 
 
 def _check_even(height, width, what: str) -> None:
@@ -357,6 +428,8 @@ class SmallMapConv2D(keras.layers.Conv2D):
                  **kwargs):
         super().__init__(filters, kernel_size, **kwargs)
         self.matmul_max_pixels = int(matmul_max_pixels)
+        # Off inside convolutions_only (the export graphs, FLOP counts).
+        self.column_groups = True
         # Keras itself rejects paddings other than "same" and "valid".
         _reject_unsupported(self, [f"groups={self.groups}"] if self.groups != 1 else [])
 
@@ -371,9 +444,20 @@ class SmallMapConv2D(keras.layers.Conv2D):
             pads = [[0, 0], [0, 0]]
         (kh, kw), (sh, sw) = self.kernel_size, self.strides
         out_pixels = ((h + sum(pads[0]) - kh) // sh + 1) * ((w + sum(pads[1]) - kw) // sw + 1)
-        if out_pixels > self.matmul_max_pixels:        # Keras' own op, exactly as before
-            return super().convolution_op(inputs, kernel)
-        return conv2d_small(inputs, kernel, self.strides, pads, self.matmul_max_pixels)
+        if out_pixels <= self.matmul_max_pixels:
+            return conv2d_small(inputs, kernel, self.strides, pads, self.matmul_max_pixels)
+        if self._on_column_groups(inputs, kernel, pads):
+            return conv2d_column_groups(inputs, kernel, pads)
+        return super().convolution_op(inputs, kernel)         # Keras' own op
+
+    def _on_column_groups(self, inputs, kernel, pads) -> bool:
+        """Whether :func:`conv2d_column_groups` computes this call (module docstring)."""
+        kw, c_in = kernel.shape[1], kernel.shape[2]
+        return (self.column_groups and tuple(self.strides) == (1, 1)
+                and tuple(self.dilation_rate) == (1, 1)
+                and self.filters <= COLUMN_GROUP_MAX_FILTERS
+                and c_in <= COLUMN_GROUP_MAX_CHANNELS
+                and inputs.shape[2] % COLUMN_GROUP == 0 and sum(pads[1]) == kw - 1)
 
     def get_config(self):
         return {**super().get_config(), "matmul_max_pixels": self.matmul_max_pixels}
@@ -382,14 +466,20 @@ class SmallMapConv2D(keras.layers.Conv2D):
 @contextlib.contextmanager
 def convolutions_only(model: keras.Layer):
     """Inside the block, ``model``'s ``SmallMapConv2D`` and ``Deconv2D`` layers trace
-    convolutions on maps of every size (no matmuls over patches; module docstring)."""
+    convolutions on maps of every size (no matmuls over patches, no column groups; module
+    docstring)."""
     layers = [layer for layer in model._flatten_layers()
               if isinstance(layer, (SmallMapConv2D, Deconv2D))]
-    saved = [layer.matmul_max_pixels for layer in layers]
+    saved = [(layer.matmul_max_pixels, getattr(layer, "column_groups", None))
+             for layer in layers]
     for layer in layers:
         layer.matmul_max_pixels = 0
+        if isinstance(layer, SmallMapConv2D):
+            layer.column_groups = False
     try:
         yield
     finally:
-        for layer, value in zip(layers, saved):
-            layer.matmul_max_pixels = value
+        for layer, (pixels, groups) in zip(layers, saved):
+            layer.matmul_max_pixels = pixels
+            if groups is not None:
+                layer.column_groups = groups

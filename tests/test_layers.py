@@ -9,8 +9,8 @@ import keras
 
 from st_monodepth.bench.steps import count_graph_flops
 from st_monodepth.layers import (MATMUL_MAX_PIXELS, Deconv2D, GradientScale, MaskedUnpool,
-                                 MaxPoolMask, SmallMapConv2D, conv2d_small, convolutions_only,
-                                 same_padding)
+                                 MaxPoolMask, SmallMapConv2D, conv2d_column_groups, conv2d_small,
+                                 convolutions_only, same_padding)
 
 
 def _reference_unpool(values: np.ndarray, pre_pool: np.ndarray) -> np.ndarray:
@@ -474,6 +474,69 @@ def test_convolutions_only_traces_convolutions_and_restores_the_threshold():
         assert "MatMul" not in ops and "Conv2D" in ops
     assert conv.matmul_max_pixels == deconv.matmul_max_pixels == MATMUL_MAX_PIXELS
     assert "MatMul" in _op_types_for(model, shape)
+
+
+@pytest.mark.parametrize("kernel,pads", [((3, 3), [[1, 1], [1, 1]]), ((1, 1), [[0, 0], [0, 0]]),
+                                         ((5, 5), [[2, 2], [2, 2]]), ((2, 3), [[0, 1], [1, 1]]),
+                                         ((3, 4), [[0, 0], [1, 2]])])
+@pytest.mark.parametrize("c_in,c_out,group", [(1, 1, 4), (3, 2, 4), (8, 2, 2), (2, 3, 8)])
+def test_column_groups_equal_the_convolution_and_its_gradients(kernel, pads, c_in, c_out, group):
+    x = tf.random.stateless_normal([2, 5, 16, c_in], seed=[4, c_in])
+    k = tf.random.stateless_normal([*kernel, c_in, c_out], seed=[5, c_out])
+    g = tf.random.stateless_normal([2, 5 + sum(pads[0]) - kernel[0] + 1, 16, c_out], seed=[6, 6])
+
+    def run(f):
+        with tf.GradientTape() as tape:
+            tape.watch([x, k])
+            y = f(x, k)
+            loss = tf.reduce_sum(y * g)
+        return [y, *tape.gradient(loss, [x, k])]
+
+    ref = run(lambda x, k: tf.nn.conv2d(x, k, 1, [[0, 0], *pads, [0, 0]]))
+    new = run(lambda x, k: conv2d_column_groups(x, k, pads, group))
+    for a, b in zip(new, ref):
+        np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-5, atol=1e-5)
+
+
+def test_column_groups_refuse_what_they_do_not_compute():
+    x, k = tf.zeros([1, 4, 10, 2]), tf.zeros([3, 3, 2, 2])
+    with pytest.raises(ValueError, match=r"divisible by 4.*width 10"):
+        conv2d_column_groups(x, k, [[1, 1], [1, 1]])
+    with pytest.raises(ValueError, match=r"width-preserving.*kernel width 3"):
+        conv2d_column_groups(tf.zeros([1, 4, 8, 2]), k, [[1, 1], [0, 0]])
+
+
+@pytest.mark.parametrize("jit", [False, True])
+def test_small_map_conv_runs_two_output_layers_on_column_groups(jit):
+    """Where it applies (stride 1, <= 2 outputs, <= 16 inputs, width a multiple of 4) the
+    layer equals Keras' Conv2D, under XLA too; elsewhere, and inside convolutions_only, it
+    is Keras' convolution."""
+    def twin(filters, c_in, **kwargs):
+        ref = keras.layers.Conv2D(filters, 3, padding="same", **kwargs)
+        new = SmallMapConv2D(filters, 3, padding="same", **kwargs)
+        rng = np.random.default_rng(filters + c_in)
+        for layer in (ref, new):
+            layer.build((None, None, None, c_in))
+        weights = [rng.normal(size=w.shape).astype(np.float32) for w in ref.get_weights()]
+        ref.set_weights(weights)
+        new.set_weights(weights)
+        return ref, new
+
+    cases = [(2, 8, 16, {}, True), (1, 16, 8, {}, True), (2, 17, 16, {}, False),
+             (3, 8, 16, {}, False), (2, 8, 18, {}, False), (2, 8, 16, dict(strides=2), False)]
+    for filters, c_in, width, kwargs, grouped in cases:
+        ref, new = twin(filters, c_in, **kwargs)
+        x = tf.random.stateless_normal([2, 6, width, c_in], seed=[9, width])
+        pads = [same_padding(n, 3, new.strides[0]) for n in (6, width)]
+        assert new._on_column_groups(x, new.kernel, pads) == grouped, (filters, c_in, width)
+        fn = tf.function(lambda x, new=new: new(x), jit_compile=jit)
+        np.testing.assert_allclose(fn(x).numpy(), ref(x).numpy(), rtol=1e-5, atol=1e-5)
+    inp = keras.Input((6, 16, 8))
+    ref, new = twin(2, 8)
+    model = keras.Model(inp, new(inp))
+    with convolutions_only(model):
+        assert not new._on_column_groups(x, new.kernel, [[1, 1], [1, 1]])
+    assert new.column_groups
 
 
 # --------------------------------------------------------------------------------------------

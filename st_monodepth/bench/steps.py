@@ -148,8 +148,18 @@ def bench_train_step(cfg, steps: int, warmup: int = 2, count_flops: bool = True,
                   "parameters": int(sum(int(tf.size(v)) for v in model.trainable_variables))}
         result["samples_per_s"] = cfg.train.batch_size / result["step_s"]
         if count_flops:
-            result["step_gflops"] = count_graph_flops(step.concrete_function(batch)) / 1e9
+            result["step_gflops"] = counted_step_gflops(cfg)
         return result
+
+
+def counted_step_gflops(cfg) -> float:
+    """GFLOPs of one training step of ``cfg`` as tf.profiler counts them, on a step traced
+    with plain convolutions (``layers.convolutions_only``), so that a formulation that
+    multiplies extra zeros (column groups) is not counted as useful work."""
+    from ..layers import convolutions_only
+    model, step, batch = _train_setup(cfg)
+    with convolutions_only(model):
+        return count_graph_flops(step.concrete_function(batch)) / 1e9
 
 
 def bench_step_breakdown(cfg, repeats: int) -> dict:
