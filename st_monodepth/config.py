@@ -94,12 +94,11 @@ class ModelConfig:
     motion_code_channels: int = 0
     # Combined arch, training only: the share of the depth decoder's gradient that reaches the
     # shared encoder through the bottleneck (1 = the plain sum of the losses, 0 = the encoder
-    # learns from the motion heads only). The decoder reads the encoder mostly through its
-    # pooling masks, and its gradient through the bottleneck can shrink the code until the
-    # FC groups see every frame pair alike (results/motion_code_collapse).
+    # learns from the motion heads only), and the same for the FC groups' gradient through
+    # the code. Measured on the narrow camera, the FC groups' own gradient is what collapses
+    # the code to one answer for every pair; a motion share <= 0.1 prevented that but cost
+    # the demo's trajectory (results/motion_code_collapse).
     depth_gradient_to_encoder: float = 1.0
-    # The same for the FC groups' gradient through the code (the temporal term's pose and
-    # intrinsics share).
     motion_gradient_to_encoder: float = 1.0
     pose_cnn_widths: tuple[int, ...] = (16, 32, 64, 128, 256, 256, 256)   # "separate" only
     pose_cnn_kernels: tuple[int, ...] = (7, 5, 3, 3, 3, 3, 3)
