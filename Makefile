@@ -31,8 +31,8 @@ $(STAMP): setup.cfg pyproject.toml
 
 install: $(STAMP)
 
-## The test command (CI runs exactly this): everything but the tests marked slow, 6.8 minutes
-## on a 2-core AMD EPYC that had slowed down (2026-12-23, 5c880f0) plus 1.4 for the install. The slow ones (end-to-end learning,
+## The test command (CI runs exactly this): everything but the tests marked slow, 7.4 minutes
+## on a noisy 2-core AMD EPYC (2026-12-23, 86428be) plus about 1.1 for the install. The slow ones (end-to-end learning,
 ## the bench at toy sizes, two real worker processes, the reliability suite's quick form)
 ## run in test-all.
 test: $(STAMP)

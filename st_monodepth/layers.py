@@ -148,8 +148,9 @@ def column_group_taps(kernel_width: int, pad_left: int, group: int) -> tuple[np.
     output sub-column ``p``'s tap ``dx`` reads sub-column ``r`` of the input group ``q``
     groups away (``q`` counted from ``-pads[0]``); ``pads`` = ``[left, right]`` zero groups.
     """
-    offsets = [p + dx - pad_left for p in range(group) for dx in range(kernel_width)]
-    first, last = min(o // group for o in offsets), max(o // group for o in offsets)
+    # Output sub-column p's tap dx reads input column p + dx - pad_left of its group.
+    first = (0 - pad_left) // group
+    last = (group - 1 + kernel_width - 1 - pad_left) // group
     select = np.zeros((last - first + 1, group, group, kernel_width), np.float32)
     for p in range(group):
         for dx in range(kernel_width):
@@ -417,8 +418,9 @@ class Deconv2D(keras.layers.Conv2DTranspose):
 @keras.saving.register_keras_serializable(package="st_monodepth")
 class SmallMapConv2D(keras.layers.Conv2D):
     """``keras.layers.Conv2D`` (same variables and options) that convolves output maps of at
-    most ``matmul_max_pixels`` pixels as one matmul over patches (:func:`conv2d_small`,
-    module docstring); larger maps, and maps of unknown size, run Keras' convolution.
+    most ``matmul_max_pixels`` pixels as one matmul over patches (:func:`conv2d_small`), and
+    stride-1 layers with few channels on column groups (:func:`conv2d_column_groups`; both in
+    the module docstring); other maps, and maps of unknown size, run Keras' convolution.
 
     Supports ``padding`` "same" or "valid", no dilation, no groups, channels last; anything
     else is rejected when the layer is made.
