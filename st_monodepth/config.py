@@ -32,9 +32,14 @@ Strategy = Literal["default", "mirrored", "multiworker"]
 # The model's parameter groups (``STMonoDepth.parameter_groups``): the keys of
 # train.lr_multipliers, lr_multiplier_steps, lr_start_steps and group_beta_1. "motion_code"
 # (the combined arch's optional 1x1 conv shared by the three FC groups) and "pose_cnn"
-# (separate) exist only when the model has them.
+# (separate) exist only when the model has them. "intrinsics_code" is the intrinsics FC
+# group's hidden layers and output kernel, through which K varies from pair to pair;
+# "intrinsics" is then its output bias (the K every pair shares) and per_sequence's K.
 ParameterGroup = Literal["encoder", "decoder", "pose_cnn", "motion_code", "translation",
-                         "rotation", "intrinsics"]
+                         "rotation", "intrinsics", "intrinsics_code"]
+# A group an option does not name takes its parent's setting, so {intrinsics: 30} alone
+# still sets the whole intrinsics FC group.
+GROUP_PARENTS: dict[str, str] = {"intrinsics_code": "intrinsics"}
 ARCHS: tuple[str, ...] = get_args(Arch)
 MOTION_FEATURES: tuple[str, ...] = get_args(MotionFeatures)
 INTRINSICS_MODES: tuple[str, ...] = get_args(IntrinsicsMode)
@@ -48,6 +53,14 @@ PARAMETER_GROUPS: tuple[str, ...] = get_args(ParameterGroup)
 # conventions): pixels of the image the vector refers to. Here rather than in geometry.py so
 # that the TensorFlow-free modules (evaluation, predictors, inference) can name them.
 INTRINSICS_NAMES = ("fx", "fy", "x0", "y0")
+
+
+def group_setting(settings: dict, group: str, default):
+    """``settings[group]`` (one of train's per-group dicts), else the nearest named parent's
+    (GROUP_PARENTS), else ``default``."""
+    while group not in settings and group in GROUP_PARENTS:
+        group = GROUP_PARENTS[group]
+    return settings.get(group, default)
 
 
 @dataclass
@@ -153,7 +166,8 @@ class TrainConfig:
     beta_1: float = 0.9
     beta_2: float = 0.99
     clip_global_norm: float = 0.0     # 0 = no clipping
-    # Learning-rate multipliers of parameter groups (PARAMETER_GROUPS); missing groups use 1.
+    # Learning-rate multipliers of parameter groups (PARAMETER_GROUPS); missing groups use
+    # their parent's (GROUP_PARENTS), else 1.
     lr_multipliers: dict[ParameterGroup, float] = field(default_factory=dict)
     # Steps during which a group's multiplier holds (missing groups: all steps); after them
     # the group learns at 1x. E.g. {encoder: 600} with lr_multipliers {encoder: 0.3}: a slow

@@ -345,11 +345,17 @@ class STMonoDepth(keras.Model):
     def parameter_groups(self) -> dict[str, list]:
         """Trainable variables per group (the trainer's per-group learning-rate multipliers).
         The disparity prediction layers belong to the decoder."""
+        # The output bias is the K every pair shares; the rest makes K depend on the pair.
+        # intrinsics_code comes first: when both groups share a setting, one optimiser holds
+        # the head's variables in their original order (checkpoints of earlier runs restore).
+        head = self.intrinsics_head.trainable_variables
+        bias = self.intrinsics_head.out.bias if head else None
         groups = {"encoder": list(self.encoder.trainable_variables),
                   "decoder": list(self.decoder.trainable_variables),
                   "translation": list(self.translation_head.trainable_variables),
                   "rotation": list(self.rotation_head.trainable_variables),
-                  "intrinsics": list(self.intrinsics_head.trainable_variables)}
+                  "intrinsics_code": [v for v in head if v is not bias],
+                  "intrinsics": [v for v in head if v is bias]}
         if self.sequence_intrinsics is not None:   # the same group: its lr options apply
             groups["intrinsics"] += list(self.sequence_intrinsics.trainable_variables)
         if self.motion_reduce is not None:   # shared by the three FC groups: its own group

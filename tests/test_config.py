@@ -1,9 +1,9 @@
 import pytest
 import yaml
 
-from st_monodepth.config import (ARCHS, INTRINSICS_HEADS, INTRINSICS_MODES, LR_SCHEDULES,
-                                 MOTION_FEATURES, ON_NONFINITE, PRECISIONS, STRATEGIES, Config,
-                                 ConfigError, resolve_preset)
+from st_monodepth.config import (ARCHS, GROUP_PARENTS, INTRINSICS_HEADS, INTRINSICS_MODES,
+                                 LR_SCHEDULES, MOTION_FEATURES, ON_NONFINITE, PRECISIONS,
+                                 STRATEGIES, Config, ConfigError, group_setting, resolve_preset)
 
 
 def test_presets_load_and_differ():
@@ -81,8 +81,17 @@ def test_parameter_group_keys_are_checked_when_set(key):
     ok = Config().override([f"train.{key}={{intrinsics: {value}, pose_cnn: {value}}}"])
     assert getattr(ok.train, key) == {"intrinsics": value, "pose_cnn": value}
     with pytest.raises(ConfigError, match=rf"train\.{key} key: 'intrinsic' is not one of "
-                                          r"\['encoder', .*'intrinsics'\]"):
+                                          r"\['encoder', .*'intrinsics', 'intrinsics_code'\]"):
         Config().override([f"train.{key}={{intrinsic: {value}}}"])
+
+
+def test_a_subgroup_has_its_parents_setting_unless_named():
+    assert GROUP_PARENTS == {"intrinsics_code": "intrinsics"}
+    assert group_setting({"intrinsics": 30.0}, "intrinsics_code", 1.0) == 30.0
+    assert group_setting({"intrinsics": 30.0, "intrinsics_code": 2.0},
+                         "intrinsics_code", 1.0) == 2.0
+    assert group_setting({"intrinsics_code": 2.0}, "intrinsics", 1.0) == 1.0
+    assert group_setting({"intrinsics": 30.0}, "encoder", 1.0) == 1.0
 
 
 def load_error(tmp_path, text: str):

@@ -20,7 +20,7 @@ import pytest
 import tensorflow as tf
 
 from st_monodepth import losses
-from st_monodepth.config import Config, LossConfig, ModelConfig
+from st_monodepth.config import GROUP_PARENTS, Config, LossConfig, ModelConfig
 from st_monodepth.layers import Deconv2D, SmallMapConv2D
 from st_monodepth.model import build_model, count_parameters
 
@@ -45,6 +45,15 @@ def _cfg(name: str) -> ModelConfig:
 
 def _frames(batch, frames, seed=0, h=H, w=W):
     return tf.random.stateless_uniform([batch, frames, h, w, 3], seed=[seed, 1])
+
+
+def _as_legacy_groups(model) -> dict[str, list]:
+    """``parameter_groups()`` with each subgroup folded into its parent, in order: the old
+    model had no subgroups (intrinsics_code was part of intrinsics)."""
+    merged: dict[str, list] = {}
+    for group, variables in model.parameter_groups().items():
+        merged.setdefault(GROUP_PARENTS.get(group, group), []).extend(variables)
+    return merged
 
 
 def _perturb_alike(*models, scale=0.3, seed=0):
@@ -104,7 +113,7 @@ def test_same_seed_gives_the_same_initial_weights(pair):
         np.testing.assert_array_equal(a.numpy(), b.numpy(), err_msg=f"{a.path} vs {b.path}")
     assert new.init_intrinsics == old.init_intrinsics
     for group, variables in old.parameter_groups().items():
-        assert [v.shape for v in new.parameter_groups()[group]] == [v.shape for v in variables]
+        assert [v.shape for v in _as_legacy_groups(new)[group]] == [v.shape for v in variables]
 
 
 def test_outputs_equal_the_old_implementation(pair):
@@ -189,7 +198,7 @@ def test_old_checkpoints_load_and_new_ones_keep_the_layout(name, tmp_path,
     status.assert_consumed()                   # every stored value found its variable
     status.assert_existing_objects_matched()   # what the trainer's resume asserts
     for group, variables in old.parameter_groups().items():
-        for a, b in zip(variables, new.parameter_groups()[group]):
+        for a, b in zip(variables, _as_legacy_groups(new)[group]):
             np.testing.assert_array_equal(b.numpy(), a.numpy(), err_msg=f"{group}: {b.path}")
     x = _frames(1, 2, seed=4)
     np.testing.assert_array_equal(new(x)["disp"][0].numpy(), old(x)["disp"][0].numpy())

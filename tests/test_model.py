@@ -227,7 +227,8 @@ def test_analytic_flops_match_tf_profiler(models):
 def test_parameter_groups_partition_the_variables(models):
     for arch, m in models.items():
         groups = m.parameter_groups()
-        expected = {"encoder", "decoder", "translation", "rotation", "intrinsics"}
+        expected = {"encoder", "decoder", "translation", "rotation", "intrinsics",
+                    "intrinsics_code"}
         assert set(groups) == (expected | {"pose_cnn"} if arch == "separate" else expected)
         ids = [id(v) for vs in groups.values() for v in vs]
         assert len(ids) == len(set(ids)) == len(m.trainable_variables)

@@ -273,9 +273,56 @@ def test_group_beta_1_gets_its_own_optimiser():
                       "train.lr_start_steps={}")
     model = build_model(cfg.model, cfg.data.height, cfg.data.width)
     opts = training.make_optimizers(model, cfg.train)
-    intr = {id(v) for v in model.parameter_groups()["intrinsics"]}
+    groups = model.parameter_groups()
+    intr = {id(v) for v in groups["intrinsics"] + groups["intrinsics_code"]}
     by_beta = {float(opt.beta_1): {id(v) for v in vs} for opt, vs in opts}
     assert set(by_beta) == {cfg.train.beta_1, 0.99} and by_beta[0.99] == intr
+
+
+def _optimiser_of(opts, variable):
+    (opt,) = [opt for opt, vs in opts if any(v is variable for v in vs)]
+    return opt
+
+
+def test_intrinsics_code_has_the_intrinsics_settings_unless_named():
+    intr = ("train.lr_multipliers={intrinsics: 30.0}", "train.lr_start_steps={intrinsics: 5}",
+            "train.group_beta_1={intrinsics: 0.99}")
+    cfg = tiny_config(*intr)
+    model = build_model(cfg.model, cfg.data.height, cfg.data.width)
+    head = model.intrinsics_head
+    groups = model.parameter_groups()
+    assert [v.path for v in groups["intrinsics"]] == [head.out.bias.path]
+    assert len(groups["intrinsics_code"]) == len(head.trainable_variables) - 1
+    # Not named: one optimiser holds the whole head, in the head's own order.
+    opts = training.make_optimizers(model, cfg.train)
+    (shared,) = [vs for _, vs in opts if any(v is head.out.bias for v in vs)]
+    assert [v.path for v in shared] == [v.path for v in head.trainable_variables]
+    # Named: its own multiplier; the start step and beta_1 still come from intrinsics.
+    cfg = tiny_config(*intr, "train.lr_multipliers={intrinsics: 30.0, intrinsics_code: 1.0}")
+    opts = training.make_optimizers(model, cfg.train)
+    bias_opt = _optimiser_of(opts, head.out.bias)
+    code_opt = _optimiser_of(opts, head.out.kernel)
+    assert bias_opt is not code_opt
+    base = float(training.LearningRate.from_train_config(cfg.train)(10))
+    rates = {}
+    for name, opt in (("bias", bias_opt), ("code", code_opt)):
+        assert float(opt.beta_1) == pytest.approx(0.99)
+        opt.iterations.assign(4)
+        assert float(opt.learning_rate) == 0.0
+        opt.iterations.assign(10)
+        rates[name] = float(opt.learning_rate)
+    assert rates == pytest.approx({"bias": 30 * base, "code": base})
+
+
+def test_a_frozen_intrinsics_code_leaves_the_bias_learning():
+    cfg = tiny_config("train.lr_multipliers={intrinsics: 30.0, intrinsics_code: 0.0}",
+                      "train.lr_start_steps={}")
+    model = build_model(cfg.model, cfg.data.height, cfg.data.width)
+    opts = training.make_optimizers(model, cfg.train)
+    trained = {id(v) for _, vs in opts for v in vs}
+    groups = model.parameter_groups()
+    assert not any(id(v) in trained for v in groups["intrinsics_code"])
+    assert all(id(v) in trained for v in groups["intrinsics"])
 
 
 def test_train_on_kitti_root_sets_the_steps_from_epochs_in_a_copy(synthetic_root, tmp_path,

@@ -4,7 +4,7 @@ from __future__ import annotations
 import tensorflow as tf
 import keras
 
-from ..config import LR_SCHEDULES, TrainConfig
+from ..config import LR_SCHEDULES, TrainConfig, group_setting
 
 
 @keras.saving.register_keras_serializable("st_monodepth")
@@ -31,10 +31,10 @@ class LearningRate(keras.optimizers.schedules.LearningRateSchedule):
     @classmethod
     def for_group(cls, t: TrainConfig, group: str) -> "LearningRate":
         """The schedule of parameter group ``group`` (train.lr_multipliers, lr_start_steps,
-        lr_multiplier_steps)."""
-        return cls.from_train_config(t, t.lr_multipliers.get(group, 1.0),
-                                     t.lr_start_steps.get(group, 0),
-                                     t.lr_multiplier_steps.get(group, 0))
+        lr_multiplier_steps; a group they do not name has its parent's)."""
+        return cls.from_train_config(t, group_setting(t.lr_multipliers, group, 1.0),
+                                     group_setting(t.lr_start_steps, group, 0),
+                                     group_setting(t.lr_multiplier_steps, group, 0))
 
     def __call__(self, step):
         step = tf.cast(step, tf.float32)
@@ -73,7 +73,7 @@ def make_optimizers(model, t: TrainConfig) -> list[tuple[keras.optimizers.Optimi
             continue
         lr = LearningRate.for_group(t, name)
         key = (lr.multiplier, lr.start_step, lr.multiplier_steps,
-               float(t.group_beta_1.get(name, t.beta_1)))
+               float(group_setting(t.group_beta_1, name, t.beta_1)))
         by_setting.setdefault(key, []).extend(variables)
         covered.update(id(v) for v in variables)
     rest = [v for v in model.trainable_variables if id(v) not in covered]
