@@ -4,7 +4,6 @@
 import time
 from st_monodepth.config import Config
 from st_monodepth.bench.steps import bench_train_step, measure_ceiling
-from st_monodepth.bench import suite
 cfg = Config.load("cpu")
 cfg.train.precision = "float32"
 def run(tag):
