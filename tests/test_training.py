@@ -280,8 +280,9 @@ def test_group_beta_1_gets_its_own_optimiser():
 
 
 def _optimiser_of(opts, variable):
-    (opt,) = [opt for opt, vs in opts if any(v is variable for v in vs)]
-    return opt
+    """The ``(optimiser, variables)`` of ``make_optimizers`` that trains ``variable``."""
+    (found,) = [(opt, vs) for opt, vs in opts if any(v is variable for v in vs)]
+    return found
 
 
 def test_intrinsics_code_has_the_intrinsics_settings_unless_named():
@@ -295,13 +296,13 @@ def test_intrinsics_code_has_the_intrinsics_settings_unless_named():
     assert len(groups["intrinsics_code"]) == len(head.trainable_variables) - 1
     # Not named: one optimiser holds the whole head, in the head's own order.
     opts = training.make_optimizers(model, cfg.train)
-    (shared,) = [vs for _, vs in opts if any(v is head.out.bias for v in vs)]
+    _, shared = _optimiser_of(opts, head.out.bias)
     assert [v.path for v in shared] == [v.path for v in head.trainable_variables]
     # Named: its own multiplier; the start step and beta_1 still come from intrinsics.
     cfg = tiny_config(*intr, "train.lr_multipliers={intrinsics: 30.0, intrinsics_code: 1.0}")
     opts = training.make_optimizers(model, cfg.train)
-    bias_opt = _optimiser_of(opts, head.out.bias)
-    code_opt = _optimiser_of(opts, head.out.kernel)
+    bias_opt, _ = _optimiser_of(opts, head.out.bias)
+    code_opt, _ = _optimiser_of(opts, head.out.kernel)
     assert bias_opt is not code_opt
     base = float(training.LearningRate.from_train_config(cfg.train)(10))
     rates = {}
