@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import tensorflow as tf
 
-from .config import GROUP_PARENTS, ModelConfig, scaled_widths
+from .config import ModelConfig, root_group, scaled_widths
 from .networks.common import validate as _validate, validate_motion as _validate_motion
 from .networks.depth import DISP_KERNEL as _DISP_KERNEL, decoder_out_widths as _decoder_out_widths
 from .networks.motion import HEADS as _HEADS, HEAD_SIZES as _HEAD_SIZES, fc_heads as _fc_heads
@@ -34,7 +34,7 @@ def count_parameters(model) -> dict[str, int]:
     code = size(groups.get("motion_code", []))
     counts = {"encoder": size(groups["encoder"]), "decoder": size(groups["decoder"]),
               "heads": sum(size(vs) for g, vs in groups.items()
-                           if GROUP_PARENTS.get(g, g) in _HEADS) + code, "motion_code": code,
+                           if root_group(g) in _HEADS) + code, "motion_code": code,
               "pose_cnn": size(groups.get("pose_cnn", []))}
     counts["total"] = size(model.trainable_variables)
     assert counts["total"] == counts["encoder"] + counts["decoder"] + counts["heads"] \

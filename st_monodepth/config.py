@@ -55,6 +55,13 @@ PARAMETER_GROUPS: tuple[str, ...] = get_args(ParameterGroup)
 INTRINSICS_NAMES = ("fx", "fy", "x0", "y0")
 
 
+def root_group(group: str) -> str:
+    """The group ``group`` is part of at the top (itself if it has no parent)."""
+    while group in GROUP_PARENTS:
+        group = GROUP_PARENTS[group]
+    return group
+
+
 def group_setting(settings: dict, group: str, default):
     """``settings[group]`` (one of train's per-group dicts), else the nearest named parent's
     (GROUP_PARENTS), else ``default``."""

@@ -20,7 +20,7 @@ import pytest
 import tensorflow as tf
 
 from st_monodepth import losses
-from st_monodepth.config import GROUP_PARENTS, Config, LossConfig, ModelConfig
+from st_monodepth.config import Config, LossConfig, ModelConfig, root_group
 from st_monodepth.layers import Deconv2D, SmallMapConv2D
 from st_monodepth.model import build_model, count_parameters
 
@@ -52,7 +52,7 @@ def _as_legacy_groups(model) -> dict[str, list]:
     model had no subgroups (intrinsics_code was part of intrinsics)."""
     merged: dict[str, list] = {}
     for group, variables in model.parameter_groups().items():
-        merged.setdefault(GROUP_PARENTS.get(group, group), []).extend(variables)
+        merged.setdefault(root_group(group), []).extend(variables)
     return merged
 
 
