@@ -135,8 +135,9 @@ def motion_feature_width(cfg: ModelConfig, height: int, width: int) -> int:
     ``combined``: the two frames' codes concatenated, ``2 * h_N * w_N * C'`` for
     ``motion_features="flatten"`` and ``2 * C'`` for ``"gap"``, with ``h_N x w_N`` the
     bottleneck grid (``H / 2^N x W / 2^N``) and ``C' = motion_code_channels`` or ``C_N`` when
-    that is 0. ``separate``: the pose CNN's last width (it is spatially averaged; neither
-    motion option applies)."""
+    that is 0; ``motion_pair="normalized_difference"`` adds their difference (3 codes, not
+    2). ``separate``: the pose CNN's last width (it is spatially averaged; neither motion
+    option applies)."""
     _validate(cfg, height, width)
     _validate_motion(cfg)
     if cfg.arch == "separate":
@@ -145,7 +146,8 @@ def motion_feature_width(cfg: ModelConfig, height: int, width: int) -> int:
     channels = cfg.motion_code_channels or \
         scaled_widths(cfg.encoder_widths, cfg.width_multiplier, n)[-1]
     grid = (height // 2 ** n) * (width // 2 ** n) if cfg.motion_features == "flatten" else 1
-    return 2 * grid * channels
+    codes = 3 if cfg.motion_pair == "normalized_difference" else 2
+    return codes * grid * channels
 
 
 def flops_breakdown(cfg: ModelConfig, height: int, width: int) -> dict[str, float]:

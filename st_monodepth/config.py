@@ -23,6 +23,8 @@ PRESET_DIR = Path(__file__).resolve().parent.parent / "experiments" / "configs"
 # package (command-line choices, the bench, validation) imports.
 Arch = Literal["combined", "separate"]
 MotionFeatures = Literal["flatten", "gap"]
+MotionPair = Literal["concat", "normalized_difference"]
+FcActivation = Literal["relu", "leaky_relu"]
 IntrinsicsMode = Literal["learned", "calibrated"]
 IntrinsicsHead = Literal["fc", "per_sequence"]
 LrSchedule = Literal["constant", "exponential", "step"]
@@ -42,6 +44,8 @@ ParameterGroup = Literal["encoder", "decoder", "pose_cnn", "motion_code", "trans
 GROUP_PARENTS: dict[str, str] = {"intrinsics_code": "intrinsics"}
 ARCHS: tuple[str, ...] = get_args(Arch)
 MOTION_FEATURES: tuple[str, ...] = get_args(MotionFeatures)
+MOTION_PAIRS: tuple[str, ...] = get_args(MotionPair)
+FC_ACTIVATIONS: tuple[str, ...] = get_args(FcActivation)
 INTRINSICS_MODES: tuple[str, ...] = get_args(IntrinsicsMode)
 INTRINSICS_HEADS: tuple[str, ...] = get_args(IntrinsicsHead)
 LR_SCHEDULES: tuple[str, ...] = get_args(LrSchedule)
@@ -112,6 +116,17 @@ class ModelConfig:
     # reduced to motion_code_channels by a 1x1 conv first (0 = keep all channels).
     motion_features: MotionFeatures = "flatten"
     motion_code_channels: int = 0
+    # How the FC groups see the pair (combined arch). "concat": the two codes side by side.
+    # "normalized_difference": each code layer-normalised (no learned scale or shift), and
+    # beside them the layer-normalised difference code_t - code_t'. The difference then has
+    # unit size down to codes that differ by ~1e-4 of their size, so the encoder cannot hide
+    # the pair's motion from the heads by shrinking its bottleneck
+    # (results/motion_code_collapse).
+    motion_pair: MotionPair = "concat"
+    # Hidden activation of the three FC groups (the paper names ReLU for the decoder only).
+    # With ReLU, whole groups died: every hidden unit of the rotation group zero on every
+    # pair, so its output was its bias (results/motion_code_collapse).
+    fc_activation: FcActivation = "relu"
     # Combined arch, training only: the share of the depth decoder's gradient that reaches the
     # shared encoder through the bottleneck (1 = the plain sum of the losses, 0 = the encoder
     # learns from the motion heads only), and the same for the FC groups' gradient through
@@ -341,6 +356,15 @@ def _check_combinations(cfg: Config) -> None:
                           "use model.intrinsics=learned with per_sequence, or "
                           "model.intrinsics_head=fc with calibrated")
     check_gradient_shares(m)
+    check_motion_pair(m)
+
+
+def check_motion_pair(m: ModelConfig) -> None:
+    """``model.motion_pair`` other than concat reads the shared encoder's codes."""
+    if m.motion_pair != "concat" and m.arch != "combined":
+        raise ConfigError(f"model.motion_pair={m.motion_pair!r} needs arch combined: with arch "
+                          f"{m.arch!r} the FC groups read the pose CNN's features, not two "
+                          f"frames' codes")
 
 
 def check_gradient_shares(m: ModelConfig) -> None:

@@ -7,7 +7,8 @@ three fully connected groups (st_monodepth/networks/motion.py):
 * ``combined`` (the paper's Fig. 2/3): the depth encoder is also the pose/intrinsics encoder.
   The FC groups read the codes of the target t and a source t' (the bottleneck flattened, or
   globally averaged with ``motion_features: gap``, optionally through the 1x1 conv
-  ``motion_code``), concatenated.
+  ``motion_code``), concatenated; with ``motion_pair: normalized_difference`` each code is
+  layer-normalised and their normalised difference joins them.
 * ``separate`` (the paper's baseline): a 7-layer SfMLearner-style CNN on the channel-stacked
   pair (t, t') feeds the FC groups (its global-average-pooled output, ``C_pose`` features).
 
@@ -21,8 +22,8 @@ The functional models, all wired on the same layers (so they share every weight)
   static training size (the FC groups' input width depends on it).
 * combined only, what ``call`` uses so that the encoder runs once per frame: ``frame_net``
   (``image -> {"disp": [...], "code": [N, D]}``) and ``heads_net``
-  (``[pair_features [N, 2D], image] -> motion dict``; ``image`` only gives the size the
-  intrinsics are in pixels of).
+  (``[pair_features [N, 2D], image] -> motion dict``, ``[N, 3D]`` with ``motion_pair:
+  normalized_difference``; ``image`` only gives the size the intrinsics are in pixels of).
 
 The intrinsics come from the intrinsics FC group (``model.intrinsics_head: fc``, the paper),
 from the calibration (``model.intrinsics: calibrated``) or from one learned K per drive date
@@ -52,8 +53,8 @@ from .layers import GradientScale, SmallMapConv2D
 from .networks.common import (ARCHS, MOTION_FEATURES, Seeds, he, softplus_inverse, validate,
                               validate_motion)
 from .networks.depth import DepthDecoder, DepthEncoder, wire_depth_net as _wire_depth_net
-from .networks.motion import (CalibratedIntrinsics, FCGroup, PixelIntrinsics, PoseCNN,
-                              SequenceIntrinsics)
+from .networks.motion import (CalibratedIntrinsics, FCGroup, NormalizedDifference,
+                              PixelIntrinsics, PoseCNN, SequenceIntrinsics, code_norm)
 
 __all__ = ["STMonoDepth", "build_model", "count_parameters", "forward_gflops",
            "flops_breakdown", "architecture_plan", "motion_feature_width", "profiled_flops",
@@ -123,11 +124,13 @@ class STMonoDepth(keras.Model):
         # The pose outputs start at ~1e-2 of a unit-variance layer, i.e. ~1e-4 rad and 1e-3 m
         # with the default scales; the intrinsics at ~1e-3 around the drawn values.
         self.translation_head = FCGroup(cfg.fc_units, 3, 1e-2, None, seeds,
-                                        scale=cfg.translation_scale, name="translation")
+                                        scale=cfg.translation_scale,
+                                        activation=cfg.fc_activation, name="translation")
         self.rotation_head = FCGroup(cfg.fc_units, 3, 1e-2, None, seeds,
-                                     scale=cfg.rotation_scale, name="rotation")
+                                     scale=cfg.rotation_scale,
+                                     activation=cfg.fc_activation, name="rotation")
         self.intrinsics_head = FCGroup(cfg.fc_units, 4, 1e-3, intr_bias, seeds,
-                                       name="intrinsics")
+                                       activation=cfg.fc_activation, name="intrinsics")
         self.pixel_intrinsics = PixelIntrinsics(name="intrinsics")
         # Calibrated mode never calls the intrinsics group, so it has no variables; it is still
         # constructed so that every other layer gets the same seed in both modes.
@@ -145,6 +148,10 @@ class STMonoDepth(keras.Model):
                               if cfg.motion_features == "flatten" else
                               keras.layers.GlobalAveragePooling2D(name="motion_gap"))
             self.pair_features = keras.layers.Concatenate(name="motion_features")
+        self.code_norm = None
+        if cfg.arch == "combined" and cfg.motion_pair == "normalized_difference":
+            self.code_norm = code_norm()
+            self.pair_features = NormalizedDifference(name="motion_features")
 
         self.depth_net = self.wire_depth_net()
         self.motion_net = self.wire_motion_net(*self._motion_size())
@@ -204,7 +211,8 @@ class STMonoDepth(keras.Model):
         """``[N, h, w, C]`` bottleneck -> ``[N, D]`` per-frame code for the FC groups."""
         if self.motion_reduce is not None:
             latent = self.motion_reduce(latent)
-        return self.code_pool(latent)
+        code = self.code_pool(latent)
+        return code if self.code_norm is None else self.code_norm(code)
 
     def _motion_outputs(self, features, image) -> dict:
         return {"rotation": self.rotation_head.predict(features),
@@ -295,7 +303,7 @@ class STMonoDepth(keras.Model):
             d = code.shape[-1]
             cur, prev = ordered(tf.reshape(code, [b, f, d]))              # [B, S, D]
             features = self.pair_features([tf.reshape(cur, [-1, d]),
-                                           tf.reshape(prev, [-1, d])])     # [B*S, 2D]
+                                           tf.reshape(prev, [-1, d])])     # [B*S, 2D | 3D]
             out = self.heads_net([features, frames], training=training)
         else:
             disps = _as_list(self.depth_net(frames, training=training))

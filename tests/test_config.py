@@ -1,9 +1,10 @@
 import pytest
 import yaml
 
-from st_monodepth.config import (ARCHS, GROUP_PARENTS, INTRINSICS_HEADS, INTRINSICS_MODES,
-                                 LR_SCHEDULES, MOTION_FEATURES, ON_NONFINITE, PRECISIONS,
-                                 STRATEGIES, Config, ConfigError, group_setting, resolve_preset)
+from st_monodepth.config import (ARCHS, FC_ACTIVATIONS, GROUP_PARENTS, INTRINSICS_HEADS,
+                                 INTRINSICS_MODES, LR_SCHEDULES, MOTION_FEATURES, MOTION_PAIRS,
+                                 ON_NONFINITE, PRECISIONS, STRATEGIES, Config, ConfigError,
+                                 group_setting, resolve_preset)
 
 
 def test_presets_load_and_differ():
@@ -61,6 +62,7 @@ def test_unknown_section_in_yaml(tmp_path):
 
 @pytest.mark.parametrize("key, allowed", [
     ("model.arch", ARCHS), ("model.motion_features", MOTION_FEATURES),
+    ("model.motion_pair", MOTION_PAIRS), ("model.fc_activation", FC_ACTIVATIONS),
     ("model.intrinsics", INTRINSICS_MODES), ("model.intrinsics_head", INTRINSICS_HEADS),
     ("train.lr_schedule", LR_SCHEDULES), ("train.precision", PRECISIONS),
     ("train.on_nonfinite", ON_NONFINITE), ("train.strategy", STRATEGIES),
@@ -127,6 +129,16 @@ def test_intrinsics_head_defaults_to_the_papers_fc_group():
     with pytest.raises(ConfigError, match=r"model\.calibration_dates: expected text, got the "
                                           r"number 20110926; quote it"):
         Config().override(["model.calibration_dates=[2011_09_26]"])
+
+
+def test_normalized_difference_needs_the_shared_encoder():
+    want = ("model.motion_pair='normalized_difference' needs arch combined: with arch "
+            "'separate' the FC groups read the pose CNN's features")
+    for order in (["model.arch=separate", "model.motion_pair=normalized_difference"],
+                  ["model.motion_pair=normalized_difference", "model.arch=separate"]):
+        with pytest.raises(ConfigError, match=want):
+            Config().override(order)
+    Config().override(["model.arch=separate", "model.fc_activation=leaky_relu"])
 
 
 def test_per_sequence_with_calibrated_intrinsics_is_refused_at_load(tmp_path):

@@ -314,6 +314,28 @@ def test_litert_conversion_names_the_op_without_a_builtin():
         litert_convert(fn, what="toy")
 
 
+def test_normalized_difference_and_leaky_fc_convert_to_builtins():
+    """model.motion_pair=normalized_difference and fc_activation=leaky_relu (options the
+    presets do not use) have LiteRT builtins, and the converted ops compute the same."""
+    import keras
+    from st_monodepth.networks.motion import NormalizedDifference, code_norm
+    norm, pair = code_norm(), NormalizedDifference()
+    # Constant weights: the converter takes variable-free functions (export folds them).
+    kernel = tf.constant(np.random.default_rng(1).normal(size=(3 * 16, 8)).astype(np.float32))
+
+    def heads(a, b):
+        hidden = tf.matmul(pair([norm(a), norm(b)]), kernel)
+        return {"out": keras.activations.get("leaky_relu")(hidden)}
+    spec = [tf.TensorSpec([2, 16], tf.float32, "a"), tf.TensorSpec([2, 16], tf.float32, "b")]
+    fn = tf.function(heads, input_signature=spec)
+    interp = tf.lite.Interpreter(model_content=litert_convert(fn, what="toy"))
+    run = interp.get_signature_runner()
+    rng = np.random.default_rng(0)
+    a, b = (1e-3 * rng.normal(size=(2, 16)).astype(np.float32) for _ in range(2))
+    np.testing.assert_allclose(run(a=a, b=b)["out"], fn(a, b)["out"].numpy(),
+                               rtol=1e-4, atol=1e-5)
+
+
 def test_onnx_check_names_ops_onnxruntime_cannot_run():
     from onnx import TensorProto, helper
     x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 4])

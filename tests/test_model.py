@@ -10,6 +10,7 @@ from st_monodepth.config import PARAMETER_GROUPS, Config, ModelConfig, scaled_wi
 from st_monodepth.model import (STMonoDepth, architecture_plan, build_model, count_parameters,
                                 flops_breakdown, forward_gflops, motion_feature_width,
                                 profiled_flops)
+from st_monodepth.networks.motion import NormalizedDifference, code_norm
 
 H, W = 32, 64
 SMALL = ModelConfig(num_blocks=4, width_multiplier=0.25, fc_units=(32, 16))
@@ -68,11 +69,13 @@ def test_call_rejects_bad_inputs(models):
 
 def _fc_input_width(cfg: ModelConfig, height: int, width: int) -> int:
     """What the first layer of each combined FC group reads, from first principles:
-    2 frames x (h_N x w_N cells for "flatten", 1 for "gap") x C' channels."""
+    2 frames (and their difference with "normalized_difference") x (h_N x w_N cells for
+    "flatten", 1 for "gap") x C' channels."""
     n = cfg.num_blocks
     c = cfg.motion_code_channels or scaled_widths(cfg.encoder_widths, cfg.width_multiplier, n)[-1]
     cells = (height // 2 ** n) * (width // 2 ** n) if cfg.motion_features == "flatten" else 1
-    return 2 * cells * c
+    codes = 3 if cfg.motion_pair == "normalized_difference" else 2
+    return codes * cells * c
 
 
 def _motion_code_params(cfg: ModelConfig) -> int:
@@ -183,6 +186,63 @@ def test_motion_features(models, features, channels):
             dynamic.get_concrete_function(*[tf.TensorSpec([None, None, None, 3])] * 2)
     if channels:
         _assert_every_variable_gets_a_gradient(m)
+
+
+def test_normalized_difference_reads_both_codes_and_their_normalised_difference(models):
+    """The FC groups read [LN(code_t), LN(code_t'), LN(LN(code_t) - LN(code_t'))]: 3 codes
+    wide, the same in call() and motion(), and the difference has unit size even when the
+    frames' codes differ by 1e-4 of their size."""
+    cfg = small("combined", motion_pair="normalized_difference")
+    m = build_model(cfg, H, W, seed=0)
+    width = motion_feature_width(cfg, H, W)
+    assert width == _fc_input_width(cfg, H, W) == 3 * 2 * 4 * 64 \
+        == 3 * motion_feature_width(SMALL, H, W) // 2
+    for head in (m.translation_head, m.rotation_head, m.intrinsics_head):
+        assert head.hidden[0].kernel.shape == (width, SMALL.fc_units[0])
+    assert m.heads_net.inputs[0].shape[-1] == width
+    plan = architecture_plan(cfg, H, W)
+    assert sum(s.params for s in plan) == count_parameters(m)["total"] == m.count_params()
+    # Nothing new to train: the same variables, by name, as the concatenating model.
+    assert [v.path for v in m.trainable_variables] \
+        == [v.path for v in models["combined"].trainable_variables]
+    x = _frames(2, 3, seed=6)
+    out = m(x, training=False)
+    for src in (1, 2):      # src 2 is later than the target: call() feeds it as (t', t)
+        mo = m.motion(x[:, 0], x[:, src])
+        for key in ("rotation", "translation", "intrinsics"):
+            np.testing.assert_allclose(mo[key], out[key][:, src - 1], rtol=1e-4, atol=1e-6)
+    _assert_every_variable_gets_a_gradient(m)
+
+    # The layer itself, on two normalised codes that differ by 1e-4 of their size (about
+    # where the epsilon, 1e-10 on the variance, starts to matter).
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(3, 40)).astype(np.float32)
+    b = a + 1e-4 * rng.normal(size=a.shape).astype(np.float32)
+    norm = code_norm()
+    ca, cb = norm(a).numpy(), norm(b).numpy()
+    f = NormalizedDifference()([ca, cb]).numpy()
+    np.testing.assert_array_equal(f[:, :40], ca)
+    np.testing.assert_array_equal(f[:, 40:80], cb)
+    d = ca - cb
+    want = (d - d.mean(-1, keepdims=True)) / np.sqrt(d.var(-1, keepdims=True) + 1e-10)
+    np.testing.assert_allclose(f[:, 80:], want, rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(f[:, 80:].std(-1), 1.0, rtol=1e-2)
+    # A code of ~1e-3 (as the cpu preset's bottleneck shrank to) is normalised, not left small.
+    np.testing.assert_allclose(norm(1e-3 * a).numpy().std(-1), 1.0, rtol=1e-4)
+    assert not NormalizedDifference().trainable_weights and not norm.trainable_weights
+
+
+def test_fc_activation_is_used_by_every_fc_group():
+    for act, at_minus_one in (("relu", 0.0), ("leaky_relu", -0.2)):
+        m = build_model(small("combined", fc_activation=act), H, W, seed=0)
+        for head in (m.translation_head, m.rotation_head, m.intrinsics_head):
+            for layer in head.hidden:
+                assert float(layer.activation(tf.constant(-1.0))) == pytest.approx(at_minus_one)
+    with pytest.raises(ValueError, match=r"model.fc_activation must be one of \('relu', "
+                                         r"'leaky_relu'\), got 'tanh'"):
+        build_model(small("combined", fc_activation="tanh"), H, W)
+    with pytest.raises(ValueError, match="needs arch combined"):
+        build_model(small("separate", motion_pair="normalized_difference"), H, W)
 
 
 def test_flatten_heads_depend_on_the_build_size():

@@ -4,8 +4,9 @@ from __future__ import annotations
 import keras
 import numpy as np
 
-from ..config import (ARCHS, INTRINSICS_HEADS, INTRINSICS_MODES, MOTION_FEATURES, ModelConfig,
-                      check_gradient_shares, scaled_widths)
+from ..config import (ARCHS, FC_ACTIVATIONS, INTRINSICS_HEADS, INTRINSICS_MODES, MOTION_FEATURES,
+                      MOTION_PAIRS, ModelConfig, check_gradient_shares, check_motion_pair,
+                      scaled_widths)
 
 
 def validate(cfg: ModelConfig, height: int | None, width: int | None) -> None:
@@ -72,15 +73,19 @@ def validate_intrinsics_head(cfg: ModelConfig) -> None:
 
 
 def validate_motion(cfg: ModelConfig) -> None:
-    """Raise ``ValueError`` for an unknown ``motion_features``, a negative code width, or a
-    gradient share that is negative or set on an arch without a shared encoder."""
-    if cfg.motion_features not in MOTION_FEATURES:
-        raise ValueError(f"model.motion_features must be one of {MOTION_FEATURES}, got "
-                         f"{cfg.motion_features!r}")
+    """Raise ``ValueError`` for an unknown ``motion_features``, ``motion_pair`` or
+    ``fc_activation``, a negative code width, or a gradient share or pair mode that needs the
+    shared encoder on an arch without one (or a negative share)."""
+    for key, allowed in (("motion_features", MOTION_FEATURES), ("motion_pair", MOTION_PAIRS),
+                         ("fc_activation", FC_ACTIVATIONS)):
+        if getattr(cfg, key) not in allowed:
+            raise ValueError(f"model.{key} must be one of {allowed}, got "
+                             f"{getattr(cfg, key)!r}")
     if int(cfg.motion_code_channels) < 0:
         raise ValueError(f"model.motion_code_channels must be >= 0 (0 = keep the bottleneck's "
                          f"channels), got {cfg.motion_code_channels}")
     check_gradient_shares(cfg)
+    check_motion_pair(cfg)
 
 
 def softplus_inverse(y) -> np.ndarray:

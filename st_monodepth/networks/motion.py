@@ -55,7 +55,8 @@ class PoseCNN(LayerGroup):
 class FCGroup(LayerGroup):
     """One of the three decoupled fully connected groups: ``[N, D] -> [N, n]``.
 
-    Hidden layers ``units`` with ReLU; the linear output layer runs in float32 and starts
+    Hidden layers ``units`` with ``activation`` (ReLU or leaky ReLU, slope 0.2); the linear
+    output layer runs in float32 and starts
     tiny (``out_std`` times a unit-variance init) so that the initial prediction is its bias:
     near-zero motion, or the randomly drawn initial intrinsics. Tiny, not zero, so that the
     hidden layers get a gradient from the first step. ``scale`` (if given) multiplies the
@@ -64,11 +65,11 @@ class FCGroup(LayerGroup):
     """
 
     def __init__(self, units, outputs: int, out_std: float, bias, seeds: Seeds,
-                 scale: float | None = None, **kwargs):
+                 scale: float | None = None, activation: str = "relu", **kwargs):
         super().__init__(**kwargs)
         name = self.name
         self.hidden = keep(self, [
-            keras.layers.Dense(u, activation="relu", kernel_initializer=he(seeds),
+            keras.layers.Dense(u, activation=activation, kernel_initializer=he(seeds),
                                name=f"{name}_fc{i}")
             for i, u in enumerate(units, start=1)],
             attrs=[f"fc{i}" for i in range(1, len(units) + 1)])
@@ -88,6 +89,30 @@ class FCGroup(LayerGroup):
             x = layer(x, training=training)
         x = self.out(x, training=training)
         return x if self.scale is None else self.scale(x)
+
+
+def code_norm() -> keras.layers.Layer:
+    """Layer normalisation over a code's features, without learned scale or shift.
+
+    The epsilon is tiny because the codes themselves can be (a bottleneck of ~1e-3 was
+    measured); Keras' default 1e-3 would leave such a code unnormalised."""
+    return keras.layers.LayerNormalization(axis=-1, epsilon=1e-10, center=False, scale=False,
+                                           dtype="float32", name="code_norm")
+
+
+@keras.saving.register_keras_serializable(package="st_monodepth")
+class NormalizedDifference(keras.layers.Layer):
+    """``[code_a [N, D], code_b [N, D]]`` -> ``[N, 3D]``: ``code_a``, ``code_b`` and the
+    layer-normalised ``code_a - code_b`` (``model.motion_pair: normalized_difference``; the
+    codes are expected normalised already, by :func:`code_norm`)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.norm = code_norm()
+
+    def call(self, codes):
+        a, b = codes
+        return tf.concat([a, b, self.norm(a - b)], axis=-1)
 
 
 @keras.saving.register_keras_serializable(package="st_monodepth")
