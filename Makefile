@@ -31,8 +31,8 @@ $(STAMP): setup.cfg pyproject.toml
 
 install: $(STAMP)
 
-## The test command (CI runs exactly this): everything but the tests marked slow, 5.9-7.75
-## minutes on a noisy 2-core AMD EPYC (2026-12-24, e42083f / 9f6cca2) plus about 1.2 for the install. The slow ones (end-to-end learning,
+## The test command (CI runs exactly this): everything but the tests marked slow, 5.6-7.75
+## minutes on a noisy 2-core AMD EPYC (2026-12-24, e42083f / 3ed5ca5) plus about 1.0-1.2 for the install. The slow ones (end-to-end learning,
 ## the bench at toy sizes, two real worker processes, the reliability suite's quick form)
 ## run in test-all.
 test: $(STAMP)
