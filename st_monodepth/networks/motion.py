@@ -56,12 +56,12 @@ class FCGroup(LayerGroup):
     """One of the three decoupled fully connected groups: ``[N, D] -> [N, n]``.
 
     Hidden layers ``units`` with ``activation`` (ReLU or leaky ReLU, slope 0.2); the linear
-    output layer runs in float32 and starts
-    tiny (``out_std`` times a unit-variance init) so that the initial prediction is its bias:
-    near-zero motion, or the randomly drawn initial intrinsics. Tiny, not zero, so that the
-    hidden layers get a gradient from the first step. ``scale`` (if given) multiplies the
-    output (the pose groups' metres / radians per unit). Layer names carry the group's name
-    (unique in a functional model); the attributes stay ``fc1..``, ``out`` (checkpoint keys).
+    output layer runs in float32 and starts tiny (``out_std`` times a unit-variance init) so
+    that the initial prediction is its bias: near-zero motion, or the randomly drawn initial
+    intrinsics. Tiny, not zero, so that the hidden layers get a gradient from the first
+    step. ``scale`` (if given) multiplies the output (the pose groups' metres / radians per
+    unit). Layer names carry the group's name (unique in a functional model); the attributes
+    stay ``fc1..``, ``out`` (checkpoint keys).
     """
 
     def __init__(self, units, outputs: int, out_std: float, bias, seeds: Seeds,
@@ -91,13 +91,13 @@ class FCGroup(LayerGroup):
         return x if self.scale is None else self.scale(x)
 
 
-def code_norm() -> keras.layers.Layer:
+def code_norm(name: str = "code_norm") -> keras.layers.Layer:
     """Layer normalisation over a code's features, without learned scale or shift.
 
     The epsilon is tiny because the codes themselves can be (a bottleneck of ~1e-3 was
     measured); Keras' default 1e-3 would leave such a code unnormalised."""
     return keras.layers.LayerNormalization(axis=-1, epsilon=1e-10, center=False, scale=False,
-                                           dtype="float32", name="code_norm")
+                                           dtype="float32", name=name)
 
 
 @keras.saving.register_keras_serializable(package="st_monodepth")
@@ -108,7 +108,7 @@ class NormalizedDifference(keras.layers.Layer):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.norm = code_norm()
+        self.norm = code_norm("difference_norm")
 
     def call(self, codes):
         a, b = codes
