@@ -142,16 +142,16 @@ class STMonoDepth(keras.Model):
         self.sequence_intrinsics = (
             SequenceIntrinsics(len(cfg.calibration_dates), intr_bias, name="intrinsics")
             if cfg.intrinsics_head == "per_sequence" else None)
-        self.code_pool = self.pair_features = None
+        self.code_pool = self.pair_features = self.code_norm = None
         if cfg.arch == "combined":
             self.code_pool = (keras.layers.Flatten(name="motion_flatten")
                               if cfg.motion_features == "flatten" else
                               keras.layers.GlobalAveragePooling2D(name="motion_gap"))
-            self.pair_features = keras.layers.Concatenate(name="motion_features")
-        self.code_norm = None
-        if cfg.arch == "combined" and cfg.motion_pair == "normalized_difference":
-            self.code_norm = code_norm()
-            self.pair_features = NormalizedDifference(name="motion_features")
+            if cfg.motion_pair == "normalized_difference":
+                self.code_norm = code_norm()
+                self.pair_features = NormalizedDifference(name="motion_features")
+            else:
+                self.pair_features = keras.layers.Concatenate(name="motion_features")
 
         self.depth_net = self.wire_depth_net()
         self.motion_net = self.wire_motion_net(*self._motion_size())

@@ -218,18 +218,20 @@ def test_normalized_difference_reads_both_codes_and_their_normalised_difference(
     rng = np.random.default_rng(0)
     a = rng.normal(size=(3, 40)).astype(np.float32)
     b = a + 1e-4 * rng.normal(size=a.shape).astype(np.float32)
-    norm = code_norm()
+    norm, pair = code_norm(), NormalizedDifference()
     ca, cb = norm(a).numpy(), norm(b).numpy()
-    f = NormalizedDifference()([ca, cb]).numpy()
+    f = pair([ca, cb]).numpy()
     np.testing.assert_array_equal(f[:, :40], ca)
     np.testing.assert_array_equal(f[:, 40:80], cb)
     d = ca - cb
-    want = (d - d.mean(-1, keepdims=True)) / np.sqrt(d.var(-1, keepdims=True) + 1e-10)
+    want = (d - d.mean(-1, keepdims=True)) / np.sqrt(d.var(-1, keepdims=True)
+                                                      + pair.norm.epsilon)
     np.testing.assert_allclose(f[:, 80:], want, rtol=1e-3, atol=1e-3)
     np.testing.assert_allclose(f[:, 80:].std(-1), 1.0, rtol=1e-2)
     # A code of ~1e-3 (as the cpu preset's bottleneck shrank to) is normalised, not left small.
     np.testing.assert_allclose(norm(1e-3 * a).numpy().std(-1), 1.0, rtol=1e-4)
-    assert not NormalizedDifference().trainable_weights and not norm.trainable_weights
+    assert norm.epsilon == pair.norm.epsilon == 1e-10
+    assert not pair.trainable_weights and not norm.trainable_weights
 
 
 def test_fc_activation_is_used_by_every_fc_group():
