@@ -355,20 +355,13 @@ def _check_combinations(cfg: Config) -> None:
                           "model.intrinsics: 'calibrated' takes K from the calibration; "
                           "use model.intrinsics=learned with per_sequence, or "
                           "model.intrinsics_head=fc with calibrated")
-    check_gradient_shares(m)
-    check_motion_pair(m)
+    check_shared_encoder_options(m)
 
 
-def check_motion_pair(m: ModelConfig) -> None:
-    """``model.motion_pair`` other than concat reads the shared encoder's codes."""
-    if m.motion_pair != "concat" and m.arch != "combined":
-        raise ConfigError(f"model.motion_pair={m.motion_pair!r} needs arch combined: with arch "
-                          f"{m.arch!r} the FC groups read the pose CNN's features, not two "
-                          f"frames' codes")
-
-
-def check_gradient_shares(m: ModelConfig) -> None:
-    """``model.*_gradient_to_encoder`` must be >= 0 and, unless 1, need the shared encoder."""
+def check_shared_encoder_options(m: ModelConfig) -> None:
+    """The options that act on the shared encoder: ``model.*_gradient_to_encoder`` must be
+    >= 0 and, unless 1, need it; so does ``model.motion_pair`` other than concat (it reads
+    two frames' codes)."""
     for key, what in (("depth_gradient_to_encoder", "the depth decoder's"),
                       ("motion_gradient_to_encoder", "the FC groups'")):
         share = float(getattr(m, key))
@@ -378,6 +371,10 @@ def check_gradient_shares(m: ModelConfig) -> None:
         if share != 1.0 and m.arch != "combined":
             raise ConfigError(f"model.{key}={share} needs arch combined: with arch "
                               f"{m.arch!r} the depth encoder is not shared")
+    if m.motion_pair != "concat" and m.arch != "combined":
+        raise ConfigError(f"model.motion_pair={m.motion_pair!r} needs arch combined: with arch "
+                          f"{m.arch!r} the FC groups read the pose CNN's features, not two "
+                          f"frames' codes")
 
 
 def _set_field(section: Any, section_name: str, key: str, value: Any) -> None:

@@ -5,8 +5,7 @@ import keras
 import numpy as np
 
 from ..config import (ARCHS, FC_ACTIVATIONS, INTRINSICS_HEADS, INTRINSICS_MODES, MOTION_FEATURES,
-                      MOTION_PAIRS, ModelConfig, check_gradient_shares, check_motion_pair,
-                      scaled_widths)
+                      MOTION_PAIRS, ModelConfig, check_shared_encoder_options, scaled_widths)
 
 
 def validate(cfg: ModelConfig, height: int | None, width: int | None) -> None:
@@ -84,8 +83,7 @@ def validate_motion(cfg: ModelConfig) -> None:
     if int(cfg.motion_code_channels) < 0:
         raise ValueError(f"model.motion_code_channels must be >= 0 (0 = keep the bottleneck's "
                          f"channels), got {cfg.motion_code_channels}")
-    check_gradient_shares(cfg)
-    check_motion_pair(cfg)
+    check_shared_encoder_options(cfg)
 
 
 def softplus_inverse(y) -> np.ndarray:
