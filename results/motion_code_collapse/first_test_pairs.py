@@ -8,9 +8,10 @@ from st_monodepth.data import kitti
 from st_monodepth import evaluation
 
 
-def motion_on_test_pairs(run, cam, n=48):
-    """``(outputs of model.motion_net, [n, 4, 4] ground-truth relative poses)``."""
-    model, cfg, _ = load_trained_model(run)
+def motion_on_test_pairs(run, cam, n=48, checkpoint=None):
+    """``(outputs of model.motion_net, [n, 4, 4] ground-truth relative poses)``; the run's
+    latest checkpoint unless ``checkpoint`` (a path prefix such as RUN/checkpoints/ckpt-500)."""
+    model, cfg, _ = load_trained_model(run, checkpoint)
     root = Path(f'data/camera_{cam}')
     test = kitti.read_split(root / 'splits' / 'test_files.txt')
     drive = sorted({e.drive for e in test})[0]

@@ -1,0 +1,86 @@
+# Does the temporal loss tell each pair which way its yaw (or its forward translation t_z) is
+# wrong? 84 (t, t-1) pairs of the first three drives of a synthetic camera, at 256x64, the
+# loss's 4 scales (SSIM + L1, valid pixels). Rotation and translation are the ground truth's,
+# or the mean motion of the 84 pairs for every pair (what a constant pose head predicts); then
+# the component is set to the pairs' mean and the per-pair loss is differentiated in it
+# (central difference). Printed: how often -dL/dc has the sign of the pair's true c minus the
+# mean, and the mean loss against an offset added to every pair's true c.
+#   .venv/bin/python results/motion_code_collapse/motion_signal.py {yaw,t_z} DATA_ROOT [FX_SCALE | RUN_DIR]
+# Depth and K: the ground truth (K with fx, fy times FX_SCALE), or the run's own disparity
+# and learned K (its latest checkpoint).
+import sys, json, numpy as np, cv2, tensorflow as tf
+from pathlib import Path
+from st_monodepth.data import kitti
+from st_monodepth import evaluation, geometry, losses
+
+H, W, SCALES = 64, 256, 4
+component, root = sys.argv[1], Path(sys.argv[2])
+arg = sys.argv[3] if len(sys.argv) > 3 else "1.0"
+# (array, index, finite-difference step, offsets) of each component; yaw in rad, t_z in m
+WHICH = {"yaw": ("rotation", 1, 2e-3, np.linspace(-0.04, 0.04, 9)),
+         "t_z": ("translation", 2, 2e-2, np.linspace(-0.4, 0.4, 9))}[component]
+meta = json.load(open(root / "meta.json"))["config"]
+to_work = np.array([W / meta["width"], H / meta["height"]] * 2, np.float32)
+K = np.array([meta["fx"], meta["fy"], meta["cx"], meta["cy"]], np.float32) * to_work
+
+targets, sources, depths, rel = [], [], [], []
+for drive in sorted(p.name for p in (root / "gt").iterdir())[:3]:
+    poses = evaluation.relative_poses_from_absolute(kitti.read_poses(root / "gt" / drive / "poses.txt"))
+    images = sorted((root / "raw").glob(f"*/{drive}/image_02/data"))[0]
+    read = lambda f: cv2.resize(kitti.read_image(images / f"{f:010d}.png"), (W, H),
+                                interpolation=cv2.INTER_AREA).astype(np.float32) / 255.
+    for k in range(5, 145, 5):
+        targets.append(read(k)); sources.append(read(k - 1)); rel.append(poses[k - 1])
+        d = cv2.imread(str(root / "gt" / drive / "depth" / f"{k:010d}.png"), -1) / 256.
+        d = cv2.resize(d.astype(np.float32), (W, H), interpolation=cv2.INTER_NEAREST)
+        depths.append(np.where(d > 0, d, 200.0))
+targets, sources, depths, rel = map(np.stack, (targets, sources, depths, rel))
+n = len(targets)
+axis_angle = np.array([cv2.Rodrigues(r[:3, :3])[0][:, 0] for r in rel], np.float32)
+translation = rel[:, :3, 3].astype(np.float32)
+
+disps = None
+if Path(arg).is_dir():
+    from st_monodepth.training import load_trained_model
+    model, _, K = load_trained_model(arg)
+    K = np.asarray(K, np.float32)
+    disps = [d[..., 0] for d in model.depth(tf.constant(targets))]
+    label = f"the run's depth and K {np.round(K, 1).tolist()}"
+else:
+    K = K * np.array([float(arg), float(arg), 1, 1], np.float32)
+    label = f"ground-truth depth, K {np.round(K, 1).tolist()}"
+
+tgt, src = (losses.image_pyramid(tf.constant(x), SCALES) for x in (targets, sources))
+
+
+def per_pair_loss(rotation, trans):
+    total = 0.0
+    T = geometry.invert_pose(geometry.pose_vec_to_matrix(tf.constant(rotation), tf.constant(trans)))
+    for s in range(SCALES):
+        h, w = tgt[s].shape[1:3]
+        intr = geometry.scale_intrinsics(tf.constant(np.tile(K, (n, 1))), w / W, h / H)
+        depth = (tf.image.resize(depths[..., None], (h, w), method="nearest")[..., 0]
+                 if disps is None else
+                 geometry.disparity_to_depth(disps[s], K[0] * w / W, meta["baseline"], w))
+        coords, valid = geometry.inverse_warp_coords(depth, T, intr)
+        error = losses.photometric_error(tgt[s], geometry.bilinear_sample(src[s], coords)[0])
+        v = tf.cast(valid, error.dtype)
+        total += tf.reduce_sum(error * v, [1, 2]) / tf.maximum(tf.reduce_sum(v, [1, 2]), 1.0)
+    return total.numpy()
+
+
+array, index, eps, offsets = WHICH
+truth = (axis_angle if array == "rotation" else translation)[:, index]
+print(f"{root.name}, {label}: {n} pairs, true {component} std {truth.std():.4f}")
+for name, rot, trans in [("true motion", axis_angle, translation),
+                         ("mean motion", np.tile(axis_angle.mean(0), (n, 1)),
+                          np.tile(translation.mean(0), (n, 1)))]:
+    def at(c):
+        r, t = rot.copy(), trans.copy()
+        (r if array == "rotation" else t)[:, index] = c
+        return per_pair_loss(r, t)
+    slope = (at(truth.mean() + eps) - at(truth.mean() - eps)) / (2 * eps)
+    agree = np.mean(np.sign(-slope) == np.sign(truth - truth.mean()))
+    curve = " ".join(f"{o:+.2f}:{at(truth + o).mean():.3f}" for o in offsets)
+    print(f"  {name}: sign of -dL/d{component} at the mean = sign of the true residual on "
+          f"{agree:.0%} of pairs\n    mean loss vs offset: {curve}")
