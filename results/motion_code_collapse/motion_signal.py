@@ -54,16 +54,19 @@ tgt, src = (losses.image_pyramid(tf.constant(x), SCALES) for x in (targets, sour
 
 
 def per_pair_loss(rotation, trans):
+    """The temporal term of each pair, summed over the scales (losses.temporal_error_map,
+    averaged over each pair's valid pixels)."""
     total = 0.0
-    T = geometry.invert_pose(geometry.pose_vec_to_matrix(tf.constant(rotation), tf.constant(trans)))
+    baseline = np.full(n, meta["baseline"], np.float32)
     for s in range(SCALES):
         h, w = tgt[s].shape[1:3]
         intr = geometry.scale_intrinsics(tf.constant(np.tile(K, (n, 1))), w / W, h / H)
-        depth = (tf.image.resize(depths[..., None], (h, w), method="nearest")[..., 0]
-                 if disps is None else
-                 geometry.disparity_to_depth(disps[s], K[0] * w / W, meta["baseline"], w))
-        coords, valid = geometry.inverse_warp_coords(depth, T, intr)
-        error = losses.photometric_error(tgt[s], geometry.bilinear_sample(src[s], coords)[0])
+        disp = (geometry.depth_to_disparity(
+                    tf.image.resize(depths[..., None], (h, w), method="nearest")[..., 0],
+                    intr[:, 0], baseline, w)
+                if disps is None else disps[s])
+        error, valid = losses.temporal_error_map(tgt[s], src[s], disp, rotation, trans, intr,
+                                                 baseline)
         v = tf.cast(valid, error.dtype)
         total += tf.reduce_sum(error * v, [1, 2]) / tf.maximum(tf.reduce_sum(v, [1, 2]), 1.0)
     return total.numpy()
