@@ -48,11 +48,14 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
-def camera_dataset(name: str, data_root: Path) -> Path:
+def camera_dataset(name: str, data_root: Path, **generator) -> Path:
+    """The camera's dataset under ``data_root`` (made once); ``generator`` sets further
+    ``SyntheticConfig`` fields (the development cameras of results/motion_code_collapse)."""
     import os
     from st_monodepth.data.synthetic import SyntheticConfig
     fx_frac, scene_seed, _, _ = CAMERAS[name]
-    cfg = SyntheticConfig(seed=scene_seed, workers=max(1, min(2, os.cpu_count() or 1)), **SIZE)
+    cfg = SyntheticConfig(seed=scene_seed, workers=max(1, min(2, os.cpu_count() or 1)), **SIZE,
+                          **generator)
     if fx_frac is not None:
         cfg.fx = cfg.fy = fx_frac * SIZE["width"]
     return C.ensure_synthetic("cpu", root=data_root, cfg=cfg, name=f"camera_{name}")

@@ -30,15 +30,12 @@ recovery.CAMERAS.clear()
 recovery.CAMERAS.update({name: c[:4] for name, c in CAMERAS.items()})
 
 
+_recovery_dataset = recovery.camera_dataset
+
+
 def camera_dataset(name: str, data_root: Path) -> Path:
-    from st_monodepth.data.synthetic import SyntheticConfig
-    fx_frac, scene_seed, _, _, yaw_rate = CAMERAS[name]
-    cfg = SyntheticConfig(seed=scene_seed, workers=2, **recovery.SIZE)
-    if fx_frac is not None:
-        cfg.fx = cfg.fy = fx_frac * recovery.SIZE["width"]
-    if yaw_rate is not None:
-        cfg.yaw_rate = yaw_rate
-    return recovery.C.ensure_synthetic("cpu", root=data_root, cfg=cfg, name=f"camera_{name}")
+    yaw_rate = CAMERAS[name][4]
+    return _recovery_dataset(name, data_root, **({} if yaw_rate is None else {"yaw_rate": yaw_rate}))
 
 
 recovery.camera_dataset = camera_dataset
