@@ -3,8 +3,9 @@
 # standardised features, 5-fold cross-validated R^2 (1 = exact, 0 = no better than the mean).
 #   .venv/bin/python results/motion_code_collapse/code_yaw_decoding.py DATA_ROOT (RUN_DIR | init:SEED)
 # init:SEED is the cpu preset's model as built for train.seed SEED, before any training.
-import sys, numpy as np, cv2, tensorflow as tf
+import sys, numpy as np, cv2
 from pathlib import Path
+from training_pairs import fc_input, random_training_pairs
 from st_monodepth.data import kitti
 from st_monodepth import evaluation
 from st_monodepth.config import Config
@@ -18,10 +19,7 @@ else:
     from st_monodepth.training import load_trained_model
     model, cfg, _ = load_trained_model(which)
 H, W = cfg.data.height, cfg.data.width
-dataset = kitti.RawDataset(root / "raw", kitti.read_split(root / "splits" / "train_files.txt"),
-                           src_offsets=(-1,))
-rng = np.random.default_rng(0)
-samples = [dataset.samples[i] for i in rng.choice(len(dataset.samples), 400, replace=False)]
+samples = random_training_pairs(root, 400)
 relative = {}
 
 
@@ -33,13 +31,8 @@ def rel_of(s):
 
 
 yaw = np.array([cv2.Rodrigues(rel_of(s)[:3, :3])[0][1, 0] for s in samples])
-load = lambda p: tf.image.resize(kitti.read_image(p)[None].astype(np.float32) / 255., (H, W))
-features = []
-for i in range(0, len(samples), 50):
-    pair = [tf.concat([load(s.left[j]) for s in samples[i:i + 50]], 0) for j in (0, 1)]
-    codes = [model._frame_code(model.encoder.encode(x, with_masks=False)[0]) for x in pair]
-    features.append(model.pair_features(codes).numpy())
-F = np.concatenate(features).astype(np.float64)
+F = np.concatenate([fc_input(model, samples[i:i + 50], H, W).numpy()
+                    for i in range(0, len(samples), 50)]).astype(np.float64)
 F = F[:, F.std(0) > 0]
 if F.shape[1] == 0:
     sys.exit(f"{root.name} {which}: no live features (every feature is the same on all 400 pairs)")

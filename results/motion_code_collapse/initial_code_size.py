@@ -8,12 +8,11 @@
 import sys
 
 import numpy as np
-import tensorflow as tf
 from pathlib import Path
 
 from st_monodepth.config import Config
-from st_monodepth.data import kitti
 from st_monodepth.model import build_model
+from training_pairs import fc_input, random_training_pairs
 
 root, which = Path(sys.argv[1]), sys.argv[2]
 scan = "-" in which
@@ -21,17 +20,11 @@ seeds = (range(int(which.split("-")[0]), int(which.split("-")[1]) + 1) if scan e
          [int(s) for s in which.split(",")])
 cfg = Config.load("cpu")
 H, W = cfg.data.height, cfg.data.width
-dataset = kitti.RawDataset(root / "raw", kitti.read_split(root / "splits" / "train_files.txt"),
-                           src_offsets=(-1,))
-rng = np.random.default_rng(0)
-samples = [dataset.samples[i] for i in rng.choice(len(dataset.samples), 64, replace=False)]
-load = lambda p: tf.image.resize(kitti.read_image(p)[None].astype(np.float32) / 255., (H, W))
-pair = [tf.concat([load(s.left[j]) for s in samples], 0) for j in (0, 1)]
+samples = random_training_pairs(root, 64)
 lines = []
 for seed in seeds:
     model = build_model(cfg.model, H, W, seed=seed)
-    features = model.pair_features(
-        [model._frame_code(model.encoder.encode(x, with_masks=False)[0]) for x in pair])
+    features = fc_input(model, samples, H, W)
     F = features.numpy()
     lines.append((np.abs(F).mean(), f"{root.name} seed {seed}: FC input mean size "
                   f"{np.abs(F).mean():.2e}, spread over pairs {F.std(0).mean():.2e}, "
