@@ -5,7 +5,7 @@
 #   .venv/bin/python results/motion_code_collapse/collapse_rate.py --cameras narrow_dev,demo \
 #       --seeds 303,1,2 --runs-dir runs/collapse_rate [--steps 400] [--set k=v ...] [--json F]
 # Verdict from the largest spread logged in a run's last 100 steps: "alive" from 5e-4 rad,
-# "collapsed" below 1e-5, "in between" otherwise. Of this folder's 26 runs of 400 steps
+# "collapsed" below 1e-5, "in between" otherwise. Of this folder's 28 runs of 400 steps
 # (collapse_rate_log.json), the live ones ended at 6e-4 to 2e-2 and the collapsed ones below
 # 7e-6, and three in between (6e-5 to 5e-4). A live head ends near 1e-2; the trainer's own
 # collapse warning is at 1e-8. Finished runs are reused (same config and data), so a sweep
