@@ -61,15 +61,22 @@ def camera_dataset(name: str, data_root: Path, **generator) -> Path:
     return C.ensure_synthetic("cpu", root=data_root, cfg=cfg, name=f"camera_{name}")
 
 
-def run_camera(name: str, args) -> dict:
+def camera_config(name: str, data_root: Path, overrides: list[str]):
+    """The cpu preset with the camera's train seed and initial fx range, the cache under
+    ``data_root``, then ``overrides`` (which win)."""
     from st_monodepth.config import Config
+    _, _, train_seed, fx_range = CAMERAS[name]
+    return Config.load("cpu").override(
+        [f"train.seed={train_seed}", f"model.init_fx_range=[{fx_range[0]}, {fx_range[1]}]",
+         f"data.cache={Path(data_root) / 'cache'}"] + list(overrides))
+
+
+def run_camera(name: str, args) -> dict:
     from st_monodepth.data import kitti
     from st_monodepth.rundir import RunDir, read_jsonl
-    _, _, train_seed, fx_range = CAMERAS[name]
+    train_seed = CAMERAS[name][2]
     root = camera_dataset(name, Path(args.data_root))
-    cfg = Config.load("cpu").override(
-        [f"train.seed={train_seed}", f"model.init_fx_range=[{fx_range[0]}, {fx_range[1]}]",
-         f"data.cache={Path(args.data_root) / 'cache'}"] + args.overrides)
+    cfg = camera_config(name, args.data_root, args.overrides)
     run_dir = Path(args.runs_dir) / name
     run, predictor, meta = C.train_and_export(run_dir, cfg, root)
     test = kitti.read_split(root / "splits" / "test_files.txt")

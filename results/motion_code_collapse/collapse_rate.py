@@ -35,15 +35,13 @@ def spreads(run_dir: Path) -> dict[int, float]:
 def train(camera: str, seed: int, args) -> Path:
     from st_monodepth.config import Config
     root = Path(args.data_root)
+    overrides = [f"train.steps={args.steps}", *args.overrides, f"train.seed={seed}"]
     if camera == "demo":
-        dataset, extra = C.ensure_synthetic("cpu", root=root), []
+        dataset = C.ensure_synthetic("cpu", root=root)
+        cfg = Config.load("cpu").override([f"data.cache={root / 'cache'}", *overrides])
     else:
-        fx_range = dev.CAMERAS[camera][3]
         dataset = dev.camera_dataset(camera, root)
-        extra = [f"model.init_fx_range=[{fx_range[0]}, {fx_range[1]}]"]
-    cfg = Config.load("cpu").override(
-        extra + [f"data.cache={root / 'cache'}", f"train.steps={args.steps}"] + args.overrides
-        + [f"train.seed={seed}"])
+        cfg = dev.recovery.camera_config(camera, root, overrides)
     run_dir = Path(args.runs_dir) / f"{camera}_seed{seed}"
     C.train_or_reuse(run_dir, cfg, dataset / "raw", dataset / "splits" / "train_files.txt",
                      progress=False)
