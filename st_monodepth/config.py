@@ -31,6 +31,9 @@ LrSchedule = Literal["constant", "exponential", "step"]
 Precision = Literal["auto", "float32", "mixed_bfloat16"]
 OnNonFinite = Literal["stop", "skip"]
 Strategy = Literal["default", "mirrored", "multiworker"]
+# How the stride-1 convolutions compute their gradients (st_monodepth.layers, "Gradients as
+# forward convolutions"): "auto" = "forward" where TensorFlow's oneDNN ops are off.
+ConvGradients = Literal["auto", "forward", "tensorflow"]
 # The model's parameter groups (``STMonoDepth.parameter_groups``): the keys of
 # train.lr_multipliers, lr_multiplier_steps, lr_start_steps and group_beta_1. "motion_code"
 # (the combined arch's optional 1x1 conv shared by the three FC groups) and "pose_cnn"
@@ -52,6 +55,7 @@ LR_SCHEDULES: tuple[str, ...] = get_args(LrSchedule)
 PRECISIONS: tuple[str, ...] = get_args(Precision)
 ON_NONFINITE: tuple[str, ...] = get_args(OnNonFinite)
 STRATEGIES: tuple[str, ...] = get_args(Strategy)
+CONV_GRADIENTS: tuple[str, ...] = get_args(ConvGradients)
 PARAMETER_GROUPS: tuple[str, ...] = get_args(ParameterGroup)
 # The order of the predicted intrinsics vector [..., 4] everywhere (docs/design.md,
 # conventions): pixels of the image the vector refers to. Here rather than in geometry.py so
@@ -135,6 +139,12 @@ class ModelConfig:
     # the demo's trajectory (results/motion_code_collapse).
     depth_gradient_to_encoder: float = 1.0
     motion_gradient_to_encoder: float = 1.0
+    # How the stride-1 convolutions on large maps compute their input and kernel gradients:
+    # "forward" as forward convolutions (custom gradients, the same values), "tensorflow" with
+    # TensorFlow's Conv2DBackpropInput / Conv2DBackpropFilter, "auto" = "forward" where
+    # TensorFlow's oneDNN ops are off (those two kernels run at a third of Conv2D's speed
+    # there; docs/architecture.md). Forward values never change.
+    conv_gradients: ConvGradients = "auto"
     pose_cnn_widths: tuple[int, ...] = (16, 32, 64, 128, 256, 256, 256)   # "separate" only
     pose_cnn_kernels: tuple[int, ...] = (7, 5, 3, 3, 3, 3, 3)
     rotation_scale: float = 0.01      # radians per unit of the rotation FC output

@@ -84,6 +84,23 @@ Forward + backward on 8 maps, 3x3 to 2 outputs, AMD EPYC (AVX2), median of 15:
 
 Hence the limit of 16 input channels. ``convolutions_only`` turns this off too, so the
 export graphs and the FLOP counts see the plain convolution.
+
+Gradients as forward convolutions
+---------------------------------
+Where TensorFlow's oneDNN ops are off, its CPU kernels for a convolution's two gradients,
+``Conv2DBackpropInput`` and ``Conv2DBackpropFilter``, run at a third to a half of
+``Conv2D``'s speed on the paper preset's large maps (AMD EPYC, AVX2; 128x256, 32->32, 7x7,
+batch 4: forward 87 ms, input gradient 237 ms, kernel gradient 361 ms). Both gradients of a
+stride-1 convolution are themselves convolutions, and ``conv2d_forward_gradients`` computes
+them so (a ``tf.custom_gradient``): the input gradient as the output gradient convolved with
+the flipped, channel-swapped kernel (95 ms there), the kernel gradient as one "valid"
+convolution of the padded input, batch and channel axes swapped, with the output gradient as
+its kernel (129 ms). The values are the same up to float rounding (``tests/test_layers.py``).
+``SmallMapConv2D`` (stride 1, large maps, also on column groups) and ``Deconv2D``'s forward
+form (stride 1 and each stride-2 phase) use it when their ``gradients`` is "forward", or
+"auto" where oneDNN is off (``model.conv_gradients``, set by :func:`set_conv_gradients`).
+Stride-2 convolutions keep TensorFlow's gradients: their kernel gradient as a dilated
+convolution measured slower. Inference graphs never run a gradient, so they do not change.
 """
 from __future__ import annotations
 
@@ -93,6 +110,7 @@ import keras
 import numpy as np
 import tensorflow as tf
 
+from .config import CONV_GRADIENTS
 from .runtime import onednn_enabled
 
 # How Deconv2D computes (module docstring): "auto" picks one of the other two by onednn_enabled().
@@ -113,7 +131,8 @@ def same_padding(size: int, kernel_size: int, stride: int) -> list[int]:
     return [total // 2, total - total // 2]
 
 
-def conv2d_small(inputs, kernel, strides, pads, max_pixels: int = MATMUL_MAX_PIXELS):
+def conv2d_small(inputs, kernel, strides, pads, max_pixels: int = MATMUL_MAX_PIXELS,
+                 forward_gradients: bool = False):
     """``tf.nn.conv2d`` with explicit zero padding, as a matmul over patches on small maps.
 
     ``inputs [B, H, W, C_in]``, ``kernel [kh, kw, C_in, C_out]``, ``strides (sh, sw)``,
@@ -121,7 +140,7 @@ def conv2d_small(inputs, kernel, strides, pads, max_pixels: int = MATMUL_MAX_PIX
     map has at most ``max_pixels`` pixels, the kh*kw shifted (strided) slices of the padded
     input are concatenated to ``[B, H', W', kh kw C_in]`` and multiplied by the kernel reshaped
     to ``[kh kw C_in, C_out]`` (module docstring); otherwise, or with unknown sizes, it is one
-    ``tf.nn.conv2d``.
+    ``tf.nn.conv2d``, with ``forward_gradients`` and stride 1 :func:`conv2d_forward_gradients`.
     """
     kh, kw, c_in, c_out = kernel.shape
     (sh, sw), (ph, pw) = strides, pads
@@ -131,6 +150,8 @@ def conv2d_small(inputs, kernel, strides, pads, max_pixels: int = MATMUL_MAX_PIX
     ho = (h + sum(ph) - kh) // sh + 1
     wo = (w + sum(pw) - kw) // sw + 1
     if ho * wo > max_pixels:
+        if forward_gradients and (sh, sw) == (1, 1):
+            return conv2d_forward_gradients(inputs, kernel, [ph, pw])
         return tf.nn.conv2d(inputs, kernel, [1, sh, sw, 1], [[0, 0], ph, pw, [0, 0]])
     padded = tf.pad(inputs, [[0, 0], ph, pw, [0, 0]])
     patches = tf.concat([padded[:, i:i + (ho - 1) * sh + 1:sh, j:j + (wo - 1) * sw + 1:sw]
@@ -138,6 +159,42 @@ def conv2d_small(inputs, kernel, strides, pads, max_pixels: int = MATMUL_MAX_PIX
     flat = tf.reshape(patches, [-1, kh * kw * c_in])
     out = tf.matmul(flat, tf.reshape(kernel, [kh * kw * c_in, c_out]))
     return tf.reshape(out, tf.stack([tf.shape(inputs)[0], ho, wo, c_out]))
+
+
+def conv2d_forward_gradients(inputs, kernel, pads):
+    """A stride-1 ``tf.nn.conv2d`` with explicit zero ``pads`` ``[[top, bottom], [left,
+    right]]`` (each at most the kernel size - 1) whose two gradients are forward convolutions
+    too (module docstring, "Gradients as forward convolutions").
+
+    ``inputs [B, H, W, C_in]``, ``kernel [kh, kw, C_in, C_out]`` -> ``[B, H', W', C_out]``, the
+    same values as ``tf.nn.conv2d``. The input gradient is the output gradient convolved with
+    the kernel flipped in space and its channel axes swapped, padded ``k - 1 - pad`` on each
+    side. The kernel gradient ``dK[t] = sum_i x_padded[i + t] dy[i]`` is one "valid"
+    convolution in which the batch axis plays the channels: the padded input as ``[C_in, Hp,
+    Wp, B]`` convolved with the output gradient as a ``[H', W', B, C_out]`` kernel gives
+    ``[C_in, kh, kw, C_out]``.
+    """
+    (top, bottom), (left, right) = pads
+
+    @tf.custom_gradient
+    def conv(x, k):
+        y = tf.nn.conv2d(x, k, 1, [[0, 0], [top, bottom], [left, right], [0, 0]])
+
+        def grad(dy):
+            kh, kw = k.shape[0], k.shape[1]
+            flipped = tf.transpose(tf.reverse(k, [0, 1]), [0, 1, 3, 2])
+            dx = tf.nn.conv2d(dy, flipped, 1, [[0, 0], [kh - 1 - top, kh - 1 - bottom],
+                                               [kw - 1 - left, kw - 1 - right], [0, 0]])
+            padded = tf.pad(x, [[0, 0], [top, bottom], [left, right], [0, 0]])
+            dk = tf.nn.conv2d(tf.transpose(padded, [3, 1, 2, 0]),
+                              tf.transpose(dy, [1, 2, 0, 3]), 1, "VALID")
+            return dx, tf.transpose(dk, [1, 2, 0, 3])
+
+        return y, grad
+
+    # Tensors, not variables: a custom gradient that reads a variable must return its
+    # gradient separately; the kernel's read is differentiated as a tensor instead.
+    return conv(tf.convert_to_tensor(inputs), tf.convert_to_tensor(kernel))
 
 
 def column_group_taps(kernel_width: int, pad_left: int, group: int) -> tuple[np.ndarray, list[int]]:
@@ -159,7 +216,8 @@ def column_group_taps(kernel_width: int, pad_left: int, group: int) -> tuple[np.
     return select, [-first, last]
 
 
-def conv2d_column_groups(inputs, kernel, pads, group: int = COLUMN_GROUP):
+def conv2d_column_groups(inputs, kernel, pads, group: int = COLUMN_GROUP,
+                         forward_gradients: bool = False):
     """A stride-1 ``tf.nn.conv2d`` with explicit zero ``pads`` ``[[top, bottom], [left,
     right]]`` (``left + right = kw - 1``: the width is kept), computed on column groups.
 
@@ -169,6 +227,7 @@ def conv2d_column_groups(inputs, kernel, pads, group: int = COLUMN_GROUP):
     -> ``[B, H', W, C_out]``. The result is the convolution's, up to float rounding; the
     work is ``Q group / kw`` times larger, but a convolution with 2 outputs and a few
     inputs runs far below the machine's speed (module docstring), one with 4x both does not.
+    ``forward_gradients``: the grouped convolution is :func:`conv2d_forward_gradients`.
     """
     kh, kw, c_in, c_out = kernel.shape
     (top, bottom), (left, right) = pads
@@ -182,7 +241,10 @@ def conv2d_column_groups(inputs, kernel, pads, group: int = COLUMN_GROUP):
         [kh, select.shape[0], group * c_in, group * c_out])
     batch = tf.shape(inputs)[0]
     grouped = tf.reshape(inputs, [batch, h, w // group, group * c_in])
-    out = tf.nn.conv2d(grouped, grouped_kernel, 1, [[0, 0], [top, bottom], group_pads, [0, 0]])
+    if forward_gradients:
+        out = conv2d_forward_gradients(grouped, grouped_kernel, [[top, bottom], group_pads])
+    else:
+        out = tf.nn.conv2d(grouped, grouped_kernel, 1, [[0, 0], [top, bottom], group_pads, [0, 0]])
     return tf.reshape(out, [batch, h + top + bottom - kh + 1, w, c_out])
 
 
@@ -308,6 +370,31 @@ class MaskedUnpool(keras.layers.Layer):
         return tf.where(mask, up, tf.zeros([], values.dtype))
 
 
+def uses_forward_gradients(gradients: str) -> bool:
+    """Whether a layer with ``gradients`` (one of ``CONV_GRADIENTS``) traces its stride-1
+    convolutions with :func:`conv2d_forward_gradients` now ("auto": where oneDNN is off)."""
+    if gradients == "auto":
+        return not onednn_enabled()
+    return gradients == "forward"
+
+
+def _gradient_problems(gradients) -> list[str]:
+    return ([] if gradients in CONV_GRADIENTS
+            else [f"gradients={gradients!r} (one of {list(CONV_GRADIENTS)})"])
+
+
+def set_conv_gradients(model: keras.Layer, gradients: str) -> None:
+    """Every ``SmallMapConv2D`` and ``Deconv2D`` of ``model`` computes its stride-1
+    gradients as ``gradients`` says (``model.conv_gradients``; module docstring). Takes
+    effect in graphs traced afterwards."""
+    if gradients not in CONV_GRADIENTS:
+        raise ValueError(f"model.conv_gradients must be one of {list(CONV_GRADIENTS)}, got "
+                         f"{gradients!r}")
+    for layer in model._flatten_layers():
+        if isinstance(layer, (SmallMapConv2D, Deconv2D)):
+            layer.gradients = gradients
+
+
 def _reject_unsupported(layer, problems: list[str]) -> None:
     """Raise one ValueError naming the layer and everything it cannot compute: ``problems``
     plus a dilation or a channels-first layout, which neither convolution layer supports."""
@@ -350,11 +437,12 @@ class Deconv2D(keras.layers.Conv2DTranspose):
     """
 
     def __init__(self, filters, kernel_size, strides=1, padding="same", formulation="auto",
-                 matmul_max_pixels: int = MATMUL_MAX_PIXELS, **kwargs):
+                 matmul_max_pixels: int = MATMUL_MAX_PIXELS, gradients: str = "auto", **kwargs):
         super().__init__(filters, kernel_size, strides=strides, padding=padding, **kwargs)
         self.formulation = formulation
         self.matmul_max_pixels = int(matmul_max_pixels)
-        problems = []
+        self.gradients = gradients
+        problems = _gradient_problems(gradients)
         if formulation not in DECONV_FORMULATIONS:
             problems.append(f"formulation={formulation!r} (one of {list(DECONV_FORMULATIONS)})")
         if self.padding != "same":
@@ -373,7 +461,8 @@ class Deconv2D(keras.layers.Conv2DTranspose):
             p = (k - 1) // 2
             pads.append([k - 1 - p, p])
         flipped = tf.transpose(tf.reverse(kernel, [0, 1]), [0, 1, 3, 2])
-        return conv2d_small(inputs, flipped, (1, 1), pads[1:], self.matmul_max_pixels)
+        return conv2d_small(inputs, flipped, (1, 1), pads[1:], self.matmul_max_pixels,
+                            uses_forward_gradients(self.gradients))
 
     def _stride2(self, inputs, kernel):
         (kh, kw) = self.kernel_size
@@ -391,13 +480,14 @@ class Deconv2D(keras.layers.Conv2DTranspose):
                 pad_h = [-row_first[ry], len(rows[ry]) - 1 + row_first[ry]]
                 pad_w = [-col_first[rx], len(cols[rx]) - 1 + col_first[rx]]
                 phases.append(conv2d_small(inputs, taps, (1, 1), [pad_h, pad_w],
-                                           self.matmul_max_pixels))
+                                           self.matmul_max_pixels,
+                                           uses_forward_gradients(self.gradients)))
         # depth_to_space reads channel block (ry * 2 + rx) into output pixel (2m+ry, 2n+rx).
         return tf.nn.depth_to_space(tf.concat(phases, axis=-1), 2)
 
     def get_config(self):
         return {**super().get_config(), "formulation": self.formulation,
-                "matmul_max_pixels": self.matmul_max_pixels}
+                "matmul_max_pixels": self.matmul_max_pixels, "gradients": self.gradients}
 
     def uses_forward_convs(self) -> bool:
         """What ``call`` traces now: forward convolutions (True) or TensorFlow's transposed one."""
@@ -427,13 +517,17 @@ class SmallMapConv2D(keras.layers.Conv2D):
     """
 
     def __init__(self, filters, kernel_size, matmul_max_pixels: int = MATMUL_MAX_PIXELS,
-                 **kwargs):
+                 gradients: str = "auto", **kwargs):
         super().__init__(filters, kernel_size, **kwargs)
         self.matmul_max_pixels = int(matmul_max_pixels)
+        self.gradients = gradients
         # Off inside convolutions_only (the export graphs, FLOP counts).
         self.column_groups = True
         # Keras itself rejects paddings other than "same" and "valid".
-        _reject_unsupported(self, [f"groups={self.groups}"] if self.groups != 1 else [])
+        problems = _gradient_problems(gradients)
+        if self.groups != 1:
+            problems.append(f"groups={self.groups}")
+        _reject_unsupported(self, problems)
 
     def convolution_op(self, inputs, kernel):
         h, w = inputs.shape[1], inputs.shape[2]
@@ -448,8 +542,12 @@ class SmallMapConv2D(keras.layers.Conv2D):
         out_pixels = ((h + sum(pads[0]) - kh) // sh + 1) * ((w + sum(pads[1]) - kw) // sw + 1)
         if out_pixels <= self.matmul_max_pixels:
             return conv2d_small(inputs, kernel, self.strides, pads, self.matmul_max_pixels)
+        forward_gradients = uses_forward_gradients(self.gradients)
         if self._on_column_groups(inputs, kernel, pads):
-            return conv2d_column_groups(inputs, kernel, pads)
+            return conv2d_column_groups(inputs, kernel, pads,
+                                        forward_gradients=forward_gradients)
+        if forward_gradients and tuple(self.strides) == (1, 1):
+            return conv2d_forward_gradients(inputs, kernel, pads)
         return super().convolution_op(inputs, kernel)         # Keras' own op
 
     def _on_column_groups(self, inputs, kernel, pads) -> bool:
@@ -462,7 +560,8 @@ class SmallMapConv2D(keras.layers.Conv2D):
                 and inputs.shape[2] % COLUMN_GROUP == 0 and sum(pads[1]) == kw - 1)
 
     def get_config(self):
-        return {**super().get_config(), "matmul_max_pixels": self.matmul_max_pixels}
+        return {**super().get_config(), "matmul_max_pixels": self.matmul_max_pixels,
+                "gradients": self.gradients}
 
 
 @contextlib.contextmanager

@@ -1,10 +1,10 @@
 import pytest
 import yaml
 
-from st_monodepth.config import (ARCHS, FC_ACTIVATIONS, GROUP_PARENTS, INTRINSICS_HEADS,
-                                 INTRINSICS_MODES, LR_SCHEDULES, MOTION_FEATURES, MOTION_PAIRS,
-                                 ON_NONFINITE, PRECISIONS, STRATEGIES, Config, ConfigError,
-                                 group_setting, resolve_preset)
+from st_monodepth.config import (ARCHS, CONV_GRADIENTS, FC_ACTIVATIONS, GROUP_PARENTS,
+                                 INTRINSICS_HEADS, INTRINSICS_MODES, LR_SCHEDULES,
+                                 MOTION_FEATURES, MOTION_PAIRS, ON_NONFINITE, PRECISIONS,
+                                 STRATEGIES, Config, ConfigError, group_setting, resolve_preset)
 
 
 def test_presets_load_and_differ():
@@ -66,6 +66,7 @@ def test_unknown_section_in_yaml(tmp_path):
     ("model.intrinsics", INTRINSICS_MODES), ("model.intrinsics_head", INTRINSICS_HEADS),
     ("train.lr_schedule", LR_SCHEDULES), ("train.precision", PRECISIONS),
     ("train.on_nonfinite", ON_NONFINITE), ("train.strategy", STRATEGIES),
+    ("model.conv_gradients", CONV_GRADIENTS),
 ])
 def test_closed_choices_are_checked_when_set(key, allowed):
     for value in allowed:

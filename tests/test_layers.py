@@ -1,7 +1,8 @@
 """MaxPoolMask / MaskedUnpool: placement, the tie rule, gradients, XLA, batch sizes, errors,
 serialisation. Deconv2D against keras.layers.Conv2DTranspose: outputs,
-gradients, FLOPs, dtypes, XLA, rejected arguments. GradientScale: exact forward, scaled
-gradient."""
+gradients, FLOPs, dtypes, XLA, rejected arguments. Gradients as forward convolutions:
+the same values as TensorFlow's, which ops they trace, the "auto" rule. GradientScale: exact
+forward, scaled gradient."""
 import numpy as np
 import pytest
 import tensorflow as tf
@@ -9,8 +10,9 @@ import keras
 
 from st_monodepth.bench.steps import count_graph_flops
 from st_monodepth.layers import (MATMUL_MAX_PIXELS, Deconv2D, GradientScale, MaskedUnpool,
-                                 MaxPoolMask, SmallMapConv2D, conv2d_column_groups, conv2d_small,
-                                 convolutions_only, same_padding)
+                                 MaxPoolMask, SmallMapConv2D, conv2d_column_groups,
+                                 conv2d_forward_gradients, conv2d_small, convolutions_only,
+                                 same_padding, set_conv_gradients)
 
 
 def _reference_unpool(values: np.ndarray, pre_pool: np.ndarray) -> np.ndarray:
@@ -187,12 +189,13 @@ def _same_random_weights(ref, new, seed):
     return ref, new
 
 
-def _twin_transposed(kernel, strides, seed=0, **kwargs):
+def _twin_transposed(kernel, strides, seed=0, gradients="auto", **kwargs):
     """(keras Conv2DTranspose, Deconv2D computing with forward convs) with the same random
     weights (bias included, so a wrong phase or padding cannot hide behind zeros), built on 3
     channels."""
     ref = keras.layers.Conv2DTranspose(4, kernel, strides=strides, padding="same", **kwargs)
-    new = Deconv2D(4, kernel, strides=strides, padding="same", formulation="forward", **kwargs)
+    new = Deconv2D(4, kernel, strides=strides, padding="same", formulation="forward",
+                   gradients=gradients, **kwargs)
     return _same_random_weights(ref, new, seed)
 
 
@@ -212,9 +215,10 @@ def test_deconv2d_equals_the_keras_layer(kernel, strides, size):
     np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-5 * np.abs(a).max())
 
 
+@pytest.mark.parametrize("gradients", ["forward", "tensorflow"])
 @pytest.mark.parametrize("strides", [1, 2])
-def test_deconv2d_gradients_equal_the_keras_layer(strides):
-    ref, new = _twin_transposed(5, strides, seed=1)
+def test_deconv2d_gradients_equal_the_keras_layer(strides, gradients):
+    ref, new = _twin_transposed(5, strides, seed=1, gradients=gradients)
     x = tf.random.stateless_normal([2, 6, 8, 3], seed=[4, 2])
     upstream = tf.random.stateless_normal([2, 6 * strides, 8 * strides, 4], seed=[5, 2])
     _assert_same_gradients(ref, new, x, upstream)
@@ -373,6 +377,18 @@ def test_small_map_conv_gradients_equal_the_keras_layer(strides):
     ref, new = _twin_conv(3, strides, "same", max_pixels=64, seed=1)
     x = tf.random.stateless_normal([2, 4, 6, 3], seed=[4, 2])
     upstream = tf.random.stateless_normal([2, 4 // strides, 6 // strides, 4], seed=[5, 2])
+    _assert_same_gradients(ref, new, x, upstream)
+
+
+@pytest.mark.parametrize("gradients", ["forward", "tensorflow"])
+@pytest.mark.parametrize("kernel,padding", [(3, "same"), (5, "same"), (2, "same"), (3, "valid"),
+                                            ((1, 3), "same")])
+def test_small_map_conv_gradients_on_large_maps_equal_the_keras_layer(kernel, padding, gradients):
+    ref = keras.layers.Conv2D(4, kernel, padding=padding)
+    new = SmallMapConv2D(4, kernel, padding=padding, matmul_max_pixels=0, gradients=gradients)
+    ref, new = _same_random_weights(ref, new, 3)
+    x = tf.random.stateless_normal([3, 7, 9, 3], seed=[4, 3])
+    upstream = tf.random.stateless_normal(ref(x).shape, seed=[5, 3])
     _assert_same_gradients(ref, new, x, upstream)
 
 
@@ -567,3 +583,91 @@ def test_gradient_scale_rejects_a_negative_scale_and_round_trips():
         GradientScale(-1, name="grad_share")
     clone = GradientScale.from_config(GradientScale(0.25, name="g").get_config())
     assert (clone.name, clone.scale) == ("g", 0.25)
+
+
+# --------------------------------------------------------------------------------------------
+# Gradients as forward convolutions
+# --------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("jit", [False, True])
+@pytest.mark.parametrize("kernel,pads", [((3, 3), [[1, 1], [1, 1]]), ((1, 1), [[0, 0], [0, 0]]),
+                                         ((7, 7), [[3, 3], [3, 3]]), ((2, 3), [[0, 1], [1, 1]]),
+                                         ((3, 4), [[0, 0], [1, 2]]), ((3, 3), [[0, 0], [0, 0]]),
+                                         ((5, 3), [[4, 0], [0, 2]])])
+@pytest.mark.parametrize("batch,c_in,c_out", [(1, 1, 1), (2, 3, 4), (3, 8, 2)])
+def test_forward_gradients_equal_tensorflows(kernel, pads, batch, c_in, c_out, jit):
+    """The output and both gradients of conv2d_forward_gradients are tf.nn.conv2d's, for odd
+    and even kernels, uneven and one-sided pads, batch 1 (where the kernel gradient's "valid"
+    convolution has one input channel) and under XLA."""
+    x = tf.random.stateless_normal([batch, 6, 9, c_in], seed=[batch, c_in])
+    k = tf.random.stateless_normal([*kernel, c_in, c_out], seed=[c_out, 7])
+    out_shape = [batch, 6 + sum(pads[0]) - kernel[0] + 1, 9 + sum(pads[1]) - kernel[1] + 1, c_out]
+    g = tf.random.stateless_normal(out_shape, seed=[6, 6])
+
+    def run(conv):
+        @tf.function(jit_compile=jit)
+        def f(x, k):
+            with tf.GradientTape() as tape:
+                tape.watch([x, k])
+                y = conv(x, k)
+                loss = tf.reduce_sum(y * g)
+            return [y, *tape.gradient(loss, [x, k])]
+        return [t.numpy() for t in f(x, k)]
+
+    ref = run(lambda x, k: tf.nn.conv2d(x, k, 1, [[0, 0], *pads, [0, 0]]))
+    new = run(lambda x, k: conv2d_forward_gradients(x, k, pads))
+    for a, b, name in zip(new, ref, ("output", "input gradient", "kernel gradient")):
+        assert a.shape == b.shape, name
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5 * np.abs(b).max(), err_msg=name)
+
+
+def _gradient_op_types(layer, shape) -> set[str]:
+    """Op types of the graph of ``layer``'s input and weight gradients on ``shape``."""
+    @tf.function
+    def grads(x):
+        with tf.GradientTape() as tape:
+            tape.watch(x)
+            y = tf.reduce_sum(layer(x))
+        return tape.gradient(y, [x, *layer.trainable_weights])
+    return {op.type for op in grads.get_concrete_function(
+        tf.TensorSpec(shape, tf.float32)).graph.get_operations()}
+
+
+@pytest.mark.parametrize("make", [
+    lambda g: SmallMapConv2D(4, 3, padding="same", gradients=g),
+    lambda g: SmallMapConv2D(2, 3, padding="same", gradients=g),        # on column groups
+    lambda g: Deconv2D(4, 3, strides=1, formulation="forward", gradients=g),
+    lambda g: Deconv2D(4, 3, strides=2, formulation="forward", gradients=g)])
+def test_forward_gradients_trace_no_backprop_kernels(make):
+    backprop = {"Conv2DBackpropInput", "Conv2DBackpropFilter"}
+    assert not backprop & _gradient_op_types(make("forward"), [2, 8, 16, 3])
+    assert backprop <= _gradient_op_types(make("tensorflow"), [2, 8, 16, 3])
+
+
+def test_strided_convolutions_keep_tensorflows_gradients():
+    ops = _gradient_op_types(SmallMapConv2D(4, 3, strides=2, padding="same", gradients="forward"),
+                             [2, 8, 16, 3])
+    assert {"Conv2DBackpropInput", "Conv2DBackpropFilter"} <= ops
+
+
+@pytest.mark.parametrize("onednn", [True, False])
+def test_auto_gradients_are_forward_convolutions_only_where_onednn_is_off(monkeypatch, onednn):
+    import st_monodepth.layers as layers_module
+    monkeypatch.setattr(layers_module, "onednn_enabled", lambda: onednn)
+    layer = SmallMapConv2D(4, 3, padding="same")
+    assert layer.gradients == "auto"
+    assert ("Conv2DBackpropFilter" in _gradient_op_types(layer, [2, 8, 16, 3])) is onednn
+
+
+def test_conv_gradients_are_set_on_every_layer_and_checked():
+    inp = keras.Input((8, 16, 3))
+    a, b = SmallMapConv2D(4, 3, padding="same"), Deconv2D(4, 3, formulation="forward")
+    model = keras.Model(inp, b(a(inp)))
+    set_conv_gradients(model, "tensorflow")
+    assert a.gradients == b.gradients == "tensorflow"
+    with pytest.raises(ValueError,
+                       match=r"model.conv_gradients must be one of \['auto'.*got 'fast'"):
+        set_conv_gradients(model, "fast")
+    for make in (SmallMapConv2D, Deconv2D):
+        with pytest.raises(ValueError, match=r"gradients='fast' \(one of"):
+            make(4, 3, gradients="fast")
+    assert Deconv2D.from_config(b.get_config()).gradients == "tensorflow"

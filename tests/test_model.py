@@ -371,6 +371,35 @@ def test_gradient_share_scales_only_its_paths_gradient_into_the_encoder(models, 
             np.testing.assert_allclose(g2, g1, rtol=1e-5, atol=1e-8)
 
 
+@pytest.mark.parametrize("arch", ["combined", "separate"])
+def test_conv_gradients_reach_every_layer_and_give_the_same_gradients(arch):
+    """model.conv_gradients sets every convolution layer; "forward" and "tensorflow" give the
+    same outputs and the same gradient for every variable."""
+    from st_monodepth.layers import Deconv2D, SmallMapConv2D
+    x = _frames(2, 2, seed=6)
+    results = []
+    for mode in ("forward", "tensorflow"):
+        m = build_model(small(arch, conv_gradients=mode), H, W, seed=0)
+        convs = [layer for layer in m._flatten_layers()
+                 if isinstance(layer, (SmallMapConv2D, Deconv2D))]
+        assert convs and {layer.gradients for layer in convs} == {mode}
+        with tf.GradientTape() as tape:
+            out = m(x, training=True)
+            loss = (tf.add_n([tf.reduce_sum(d * d) for d in out["disp"]])
+                    + tf.reduce_sum(out["rotation"]) + tf.reduce_sum(out["translation"]))
+        results.append((loss.numpy(), tape.gradient(loss, m.trainable_variables),
+                        [v.path for v in m.trainable_variables]))
+    (loss_f, grads_f, paths), (loss_t, grads_t, paths_t) = results
+    assert paths == paths_t and loss_f == loss_t
+    for g_f, g_t, path in zip(grads_f, grads_t, paths):
+        if g_t is None:                       # a variable this loss does not reach
+            assert g_f is None, path
+            continue
+        g_t = g_t.numpy()
+        np.testing.assert_allclose(g_f.numpy(), g_t, rtol=1e-4, atol=1e-5 * np.abs(g_t).max(),
+                                   err_msg=path)
+
+
 def test_gradient_shares_are_checked():
     with pytest.raises(ValueError, match=r"model.depth_gradient_to_encoder must be >= 0"):
         build_model(small("combined", depth_gradient_to_encoder=-0.5), H, W)

@@ -25,6 +25,10 @@ model:
   init_fy_range: [2.2, 2.5]
   init_x0_range: [0.55, 0.60]
   init_y0_range: [0.55, 0.60]
+  # The step is compiled with XLA (train.jit_compile), where the forward-convolution
+  # gradients measured no faster (307 against 309 ms a step, one process, AMD EPYC AVX2);
+  # TensorFlow's keep the rounding that the preset's figures were measured with.
+  conv_gradients: tensorflow
 loss:
   num_scales: 4
 train:

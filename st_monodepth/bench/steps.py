@@ -128,6 +128,7 @@ def bench_train_step(cfg, steps: int, warmup: int = 2, count_flops: bool = True,
                      trace_dir: str | None = None) -> dict:
     """Seconds per full training step of ``cfg`` (its arch, precision, size and batch)."""
     import tensorflow as tf
+    from ..layers import uses_forward_gradients
     with _model_precision(cfg):
         model, step, batch = _train_setup(cfg)
         t0 = time.perf_counter()
@@ -145,7 +146,10 @@ def bench_train_step(cfg, steps: int, warmup: int = 2, count_flops: bool = True,
                   "step_s": statistics.median(times), "step_s_min": min(times),
                   "first_step_s": first_s, "finite": bool(finite.numpy()),
                   "loss": float(terms["loss"].numpy()),
-                  "parameters": int(sum(int(tf.size(v)) for v in model.trainable_variables))}
+                  "parameters": int(sum(int(tf.size(v)) for v in model.trainable_variables)),
+                  # How its stride-1 convolutions computed their gradients (layers.py).
+                  "conv_gradients": ("forward" if uses_forward_gradients(cfg.model.conv_gradients)
+                                     else "tensorflow")}
         result["samples_per_s"] = cfg.train.batch_size / result["step_s"]
         if count_flops:
             result["step_gflops"] = counted_step_gflops(cfg)

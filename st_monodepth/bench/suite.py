@@ -213,11 +213,11 @@ def format_table(report: dict) -> str:
              f"ceiling: fp32 {s['ceiling_gflops_fp32']:.0f} GFLOP/s, "
              f"bf16 {s['ceiling_gflops_bf16']:.0f} GFLOP/s", "",
              f"{'size':>6} {'arch':>9} {'precision':>15} {'s/step':>8} {'samples/s':>9} "
-             f"{'GFLOP/step':>10} {'of fp32 ceiling':>15}"]
+             f"{'GFLOP/step':>10} {'of fp32 ceiling':>15} {'conv gradients':>14}"]
     for r in report["train"]:
         lines.append(f"{r['size']:>6} {r['arch']:>9} {r['precision']:>15} {r['step_s']:8.3f} "
                      f"{r['samples_per_s']:9.2f} {r['step_gflops']:10.1f} "
-                     f"{r['achieved_fraction_fp32']:15.2f}")
+                     f"{r['achieved_fraction_fp32']:15.2f} {r.get('conv_gradients', '?'):>14}")
     lines.append("")
     for k, v in s["combined_over_separate_speed"].items():
         lines.append(f"combined / separate speed ({k}): {v:.2f}x")
