@@ -32,7 +32,7 @@ Precision = Literal["auto", "float32", "mixed_bfloat16"]
 OnNonFinite = Literal["stop", "skip"]
 Strategy = Literal["default", "mirrored", "multiworker"]
 # How the stride-1 convolutions compute their gradients (st_monodepth.layers, "Gradients as
-# forward convolutions"): "auto" = "forward" where TensorFlow's oneDNN ops are off.
+# forward convolutions"): "auto" = "forward" without a GPU where TensorFlow's oneDNN ops are off.
 ConvGradients = Literal["auto", "forward", "tensorflow"]
 # The model's parameter groups (``STMonoDepth.parameter_groups``): the keys of
 # train.lr_multipliers, lr_multiplier_steps, lr_start_steps and group_beta_1. "motion_code"
@@ -141,9 +141,9 @@ class ModelConfig:
     motion_gradient_to_encoder: float = 1.0
     # How the stride-1 convolutions on large maps compute their input and kernel gradients:
     # "forward" as forward convolutions (custom gradients, the same values), "tensorflow" with
-    # TensorFlow's Conv2DBackpropInput / Conv2DBackpropFilter, "auto" = "forward" where
-    # TensorFlow's oneDNN ops are off (those two kernels run at a third of Conv2D's speed
-    # there; docs/architecture.md). Forward values never change.
+    # TensorFlow's Conv2DBackpropInput / Conv2DBackpropFilter, "auto" = "forward" on a
+    # machine without a GPU whose TensorFlow oneDNN ops are off (those two kernels run at a
+    # third of Conv2D's speed there; docs/architecture.md). Forward values never change.
     conv_gradients: ConvGradients = "auto"
     pose_cnn_widths: tuple[int, ...] = (16, 32, 64, 128, 256, 256, 256)   # "separate" only
     pose_cnn_kernels: tuple[int, ...] = (7, 5, 3, 3, 3, 3, 3)

@@ -98,7 +98,8 @@ convolution of the padded input, batch and channel axes swapped, with the output
 its kernel (129 ms). The values are the same up to float rounding (``tests/test_layers.py``).
 ``SmallMapConv2D`` (stride 1, large maps, also on column groups) and ``Deconv2D``'s forward
 form (stride 1 and each stride-2 phase) use it when their ``gradients`` is "forward", or
-"auto" where oneDNN is off (``model.conv_gradients``, set by :func:`set_conv_gradients`).
+"auto" on a machine without a GPU whose oneDNN ops are off (``model.conv_gradients``, set by
+:func:`set_conv_gradients`).
 Stride-2 convolutions keep TensorFlow's gradients: their kernel gradient as a dilated
 convolution measured slower. Inference graphs never run a gradient, so they do not change.
 """
@@ -372,9 +373,11 @@ class MaskedUnpool(keras.layers.Layer):
 
 def uses_forward_gradients(gradients: str) -> bool:
     """Whether a layer with ``gradients`` (one of ``CONV_GRADIENTS``) traces its stride-1
-    convolutions with :func:`conv2d_forward_gradients` now ("auto": where oneDNN is off)."""
+    convolutions with :func:`conv2d_forward_gradients` now. "auto": on a CPU-only machine
+    whose TensorFlow oneDNN ops are off; never with a GPU, whose own gradient kernels were
+    not measured against it (a kernel as large as the image is no GPU convolution's case)."""
     if gradients == "auto":
-        return not onednn_enabled()
+        return not onednn_enabled() and not tf.config.list_physical_devices("GPU")
     return gradients == "forward"
 
 

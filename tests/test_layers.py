@@ -650,12 +650,18 @@ def test_strided_convolutions_keep_tensorflows_gradients():
 
 
 @pytest.mark.parametrize("onednn", [True, False])
-def test_auto_gradients_are_forward_convolutions_only_where_onednn_is_off(monkeypatch, onednn):
+def test_auto_gradients_are_forward_convolutions_only_on_cpus_without_onednn(monkeypatch,
+                                                                            onednn):
     import st_monodepth.layers as layers_module
     monkeypatch.setattr(layers_module, "onednn_enabled", lambda: onednn)
     layer = SmallMapConv2D(4, 3, padding="same")
     assert layer.gradients == "auto"
     assert ("Conv2DBackpropFilter" in _gradient_op_types(layer, [2, 8, 16, 3])) is onednn
+    # A GPU keeps its own gradient kernels whatever oneDNN says.
+    monkeypatch.setattr(tf.config, "list_physical_devices",
+                        lambda kind=None: ["GPU:0"] if kind == "GPU" else [])
+    assert not layers_module.uses_forward_gradients("auto")
+    assert layers_module.uses_forward_gradients("forward")
 
 
 def test_conv_gradients_are_set_on_every_layer_and_checked():
