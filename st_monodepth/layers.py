@@ -436,7 +436,9 @@ class Deconv2D(keras.layers.Conv2DTranspose):
     ``output_padding``, channels last; anything else is rejected when the layer is made.
     Input ``[B, h, w, C_in]`` -> ``[B, s h, s w, filters]``. ``formulation``: one of
     :data:`DECONV_FORMULATIONS`. In the forward form, output maps of at most
-    ``matmul_max_pixels`` pixels are computed as a matmul (:func:`conv2d_small`).
+    ``matmul_max_pixels`` pixels are computed as a matmul (:func:`conv2d_small`), and
+    ``gradients`` (one of ``config.CONV_GRADIENTS``, :func:`uses_forward_gradients`) says how
+    its stride-1 convolutions compute their gradients.
     """
 
     def __init__(self, filters, kernel_size, strides=1, padding="same", formulation="auto",
@@ -514,6 +516,8 @@ class SmallMapConv2D(keras.layers.Conv2D):
     most ``matmul_max_pixels`` pixels as one matmul over patches (:func:`conv2d_small`), and
     stride-1 layers with few channels on column groups (:func:`conv2d_column_groups`; both in
     the module docstring); other maps, and maps of unknown size, run Keras' convolution.
+    ``gradients`` (one of ``config.CONV_GRADIENTS``, :func:`uses_forward_gradients`) says how
+    stride-1 layers on large maps compute their gradients.
 
     Supports ``padding`` "same" or "valid", no dilation, no groups, channels last; anything
     else is rejected when the layer is made.

@@ -293,13 +293,14 @@ def test_deconv2d_serialises_in_a_keras_model(tmp_path):
 
 
 def _op_types_for(layer, shape) -> set[str]:
-    """Op types of the layer's forward and backward graph on inputs of ``shape``."""
+    """Op types of the layer's forward graph and of its input and weight gradients, on inputs
+    of ``shape``."""
     @tf.function
     def fn(x):
         with tf.GradientTape() as tape:
             tape.watch(x)
             y = tf.reduce_sum(layer(x))
-        return tape.gradient(y, x)
+        return tape.gradient(y, [x, *layer.trainable_weights])
     graph = fn.get_concrete_function(tf.TensorSpec(shape, tf.float32)).graph
     return {op.type for op in graph.get_operations()}
 
@@ -620,18 +621,6 @@ def test_forward_gradients_equal_tensorflows(kernel, pads, batch, c_in, c_out, j
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5 * np.abs(b).max(), err_msg=name)
 
 
-def _gradient_op_types(layer, shape) -> set[str]:
-    """Op types of the graph of ``layer``'s input and weight gradients on ``shape``."""
-    @tf.function
-    def grads(x):
-        with tf.GradientTape() as tape:
-            tape.watch(x)
-            y = tf.reduce_sum(layer(x))
-        return tape.gradient(y, [x, *layer.trainable_weights])
-    return {op.type for op in grads.get_concrete_function(
-        tf.TensorSpec(shape, tf.float32)).graph.get_operations()}
-
-
 @pytest.mark.parametrize("make", [
     lambda g: SmallMapConv2D(4, 3, padding="same", gradients=g),
     lambda g: SmallMapConv2D(2, 3, padding="same", gradients=g),        # on column groups
@@ -639,12 +628,12 @@ def _gradient_op_types(layer, shape) -> set[str]:
     lambda g: Deconv2D(4, 3, strides=2, formulation="forward", gradients=g)])
 def test_forward_gradients_trace_no_backprop_kernels(make):
     backprop = {"Conv2DBackpropInput", "Conv2DBackpropFilter"}
-    assert not backprop & _gradient_op_types(make("forward"), [2, 8, 16, 3])
-    assert backprop <= _gradient_op_types(make("tensorflow"), [2, 8, 16, 3])
+    assert not backprop & _op_types_for(make("forward"), [2, 8, 16, 3])
+    assert backprop <= _op_types_for(make("tensorflow"), [2, 8, 16, 3])
 
 
 def test_strided_convolutions_keep_tensorflows_gradients():
-    ops = _gradient_op_types(SmallMapConv2D(4, 3, strides=2, padding="same", gradients="forward"),
+    ops = _op_types_for(SmallMapConv2D(4, 3, strides=2, padding="same", gradients="forward"),
                              [2, 8, 16, 3])
     assert {"Conv2DBackpropInput", "Conv2DBackpropFilter"} <= ops
 
@@ -656,7 +645,7 @@ def test_auto_gradients_are_forward_convolutions_only_on_cpus_without_onednn(mon
     monkeypatch.setattr(layers_module, "onednn_enabled", lambda: onednn)
     layer = SmallMapConv2D(4, 3, padding="same")
     assert layer.gradients == "auto"
-    assert ("Conv2DBackpropFilter" in _gradient_op_types(layer, [2, 8, 16, 3])) is onednn
+    assert ("Conv2DBackpropFilter" in _op_types_for(layer, [2, 8, 16, 3])) is onednn
     # A GPU keeps its own gradient kernels whatever oneDNN says.
     monkeypatch.setattr(tf.config, "list_physical_devices",
                         lambda kind=None: ["GPU:0"] if kind == "GPU" else [])
