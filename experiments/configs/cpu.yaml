@@ -40,6 +40,12 @@ train:
   lr_schedule: step
   lr_decay_steps: 1200
   lr_decay_rate: 0.3
+  # A linear warm-up over the first 200 steps: at Adam's full step from step 1 the FC groups
+  # learn the mean motion by killing the pair-to-pair part of their input, and on some seeds
+  # the pose head never woke again (results/motion_code_collapse, "Learning-rate warm-up").
+  # Over training seeds 0-2 on the demo's data it gave fx 2.3-2.5 %, x0 2.5-2.7 % and a mean
+  # t_ate of 1.04-1.76 m, against 1.9-7.9 %, 2.5-4.5 % and 1.39-4.45 m without.
+  warmup_steps: 200
   # Intrinsics frozen while depth and pose settle (before the pose head predicts rotation
   # they drift along the loss's flat directions), then learned 30x faster with a long
   # momentum: their gradient is mostly noise around a small mean (eq. 9's weak signal).
