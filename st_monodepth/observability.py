@@ -255,9 +255,10 @@ class SelfDiagnosis:
                     f"{self.window} steps up to step {self.collapsed_at}: its motion code "
                     f"collapsed to a constant ({since}), and nothing pinned the intrinsics "
                     "or the egomotion while it was constant")
-        return (what + " (results/motion_code_collapse/README.md: a slower encoder, e.g. "
-                "train.lr_multipliers={encoder: 0.3, intrinsics: 30.0} with the cpu preset, "
-                "kept the narrow camera's pose head alive).")
+        return (what + " (results/motion_code_collapse/README.md: a learning-rate warm-up, "
+                "train.warmup_steps (200 in the cpu preset), and a slower encoder, e.g. "
+                "train.lr_multipliers={encoder: 0.3, intrinsics: 30.0}, each saved some of "
+                "the collapsed runs there; the training seed decides as much).")
 
     def n_pairs(self) -> int:
         return min(self.steps, self.window) * self.pairs_per_step
