@@ -256,7 +256,7 @@ class SelfDiagnosis:
                     f"collapsed to a constant ({since}), and nothing pinned the intrinsics "
                     "or the egomotion while it was constant")
         return (what + " (results/motion_code_collapse/README.md: a learning-rate warm-up, "
-                "train.warmup_steps (200 in the cpu preset), and a slower encoder, e.g. "
+                "train.warmup_steps (as in the cpu preset), and a slower encoder, e.g. "
                 "train.lr_multipliers={encoder: 0.3, intrinsics: 30.0}, each saved some of "
                 "the collapsed runs there; the training seed decides as much).")
 
