@@ -616,3 +616,88 @@ def test_per_sequence_round_trips_its_config_checkpoint_and_plan(per_sequence_mo
     calibrated = small("combined", intrinsics="calibrated", calibration=(0.5, 1.5, 0.5, 0.5))
     assert sum(s.params for s in architecture_plan(calibrated, H, W)) \
         == build_model(calibrated, H, W).count_params()
+
+
+# -- model.pose_units=image -----------------------------------------------------------------
+REF = (0.6, 1.9, 0.5, 0.45)          # K_ref as (fx/W, fy/H, x0/W, y0/H)
+
+
+def _k(fractions, w=W, h=H):
+    return tf.constant([[fractions[0] * w, fractions[1] * h, fractions[2] * w,
+                         fractions[3] * h]], tf.float32)
+
+
+def _source_pixels(rotation, translation, intr, disp_px, baseline_m=0.5):
+    """Where every pixel of an ``H x W`` target with disparity ``disp_px`` lands, with
+    z = baseline fx / d (the temporal term's depth)."""
+    from st_monodepth import geometry
+    depth = baseline_m * intr[:, 0, None, None] / disp_px
+    T = geometry.pose_vec_to_matrix(rotation, translation)
+    coords, _ = geometry.inverse_warp_coords(depth, T, intr, min_depth=1e-3, max_depth=1e6)
+    return coords.numpy()[0]
+
+
+def test_image_pose_units_pass_the_pose_unchanged_at_the_reference_k():
+    from st_monodepth.networks.motion import ImageAlignedMotion
+    layer = ImageAlignedMotion(REF)
+    r, t = tf.constant([[0.01, -0.02, 0.003]]), tf.constant([[0.1, -0.05, 0.9]])
+    rot, trans = layer(r, t, _k(REF), tf.zeros([1, H, W, 3]))
+    np.testing.assert_allclose(rot, r, rtol=1e-6)
+    np.testing.assert_allclose(trans, t, rtol=1e-6, atol=1e-7)
+
+
+def test_image_pose_units_make_the_translation_flow_independent_of_k():
+    """The property the option exists for: with no rotation, the same outputs move every
+    pixel to the same place whatever K is (exactly, not to first order)."""
+    from st_monodepth.networks.motion import ImageAlignedMotion
+    layer, image = ImageAlignedMotion(REF), tf.zeros([1, H, W, 3])
+    disp_px = tf.random.stateless_uniform([1, H, W], seed=[4, 2], minval=0.3, maxval=6.0)
+    r, t = tf.zeros([1, 3]), tf.constant([[0.2, -0.1, 1.1]])
+    reference = _source_pixels(*layer(r, t, _k(REF), image), _k(REF), disp_px)
+    for other in [(0.9, 2.4, 0.58, 0.55), (0.45, 1.3, 0.42, 0.4)]:
+        moved = _source_pixels(*layer(r, t, _k(other), image), _k(other), disp_px)
+        np.testing.assert_allclose(moved, reference, atol=2e-3)
+        # ... while the same metric translation moves them elsewhere under another K.
+        assert np.abs(_source_pixels(r, t, _k(other), disp_px) - reference).max() > 1.0
+
+
+def test_image_pose_units_keep_the_yaw_and_pitch_shift_leaving_only_the_second_order_part():
+    from st_monodepth.networks.motion import ImageAlignedMotion
+    layer, image = ImageAlignedMotion(REF), tf.zeros([1, H, W, 3])
+    far = tf.fill([1, H, W], 1e-4)                                  # pixels of disparity
+    r, t = tf.constant([[0.004, 0.01, 0.0]]), tf.zeros([1, 3])
+    shift = {}
+    for name, fractions in (("ref", REF), ("wide", (0.4, 1.3, 0.5, 0.45))):
+        k = _k(fractions)
+        x0, y0 = int(round(float(k[0, 2]))), int(round(float(k[0, 3])))
+        grid = np.stack(np.meshgrid(np.arange(W), np.arange(H)), -1).astype(np.float32)
+        flow = _source_pixels(*layer(r, t, k, image), k, far) - grid
+        shift[name] = flow[y0, x0], np.abs(flow[:, :, 0] - flow[y0, x0, 0]).max()
+    # At the principal point the first-order shift is fx_ref r'_y (and fy_ref r'_x) for both
+    # cameras; the flow's variation over the image, the focal length's signal, differs.
+    np.testing.assert_allclose(shift["wide"][0], shift["ref"][0], rtol=0.05, atol=0.02)
+    assert shift["wide"][1] > 1.5 * shift["ref"][1] > 0
+
+
+def test_image_pose_units_model_outputs_metric_pose_through_every_path(models):
+    m = build_model(small("combined", pose_units="image"), H, W, seed=0)
+    x = _frames(2, 2, seed=5)
+    out = m(x, training=False)
+    plain = models["combined"](x, training=False)     # the same seed in metric units
+    np.testing.assert_allclose(out["intrinsics"], plain["intrinsics"], rtol=1e-6)
+    # At initialisation K is within ~1e-3 of K_ref, so the pose is nearly the metric one.
+    np.testing.assert_allclose(out["translation"], plain["translation"], rtol=0.05, atol=1e-5)
+    mo = m.motion(x[:, 0], x[:, 1])
+    np.testing.assert_allclose(mo["translation"], out["translation"][:, 0], rtol=1e-4,
+                               atol=1e-7)
+    clone = STMonoDepth.from_config(m.get_config())
+    clone.set_weights(m.get_weights())
+    np.testing.assert_allclose(clone(x)["rotation"], out["rotation"], rtol=1e-5, atol=1e-9)
+
+
+def test_image_pose_units_are_checked():
+    with pytest.raises(ValueError, match=r"model.pose_units must be one of"):
+        build_model(small("combined", pose_units="pixels"), H, W)
+    with pytest.raises(ValueError, match=r"pose_units=image"):
+        build_model(small("combined", pose_units="image", intrinsics_head="per_sequence",
+                          calibration_dates=("2011_09_26",)), H, W)

@@ -238,3 +238,53 @@ class CalibratedIntrinsics(keras.layers.Layer):
 
     def get_config(self):
         return {**super().get_config(), "fractions": list(self.fractions)}
+
+
+@keras.saving.register_keras_serializable(package="st_monodepth")
+class ImageAlignedMotion(keras.layers.Layer):
+    """``model.pose_units=image``: the pose groups' outputs read in the image of a reference
+    camera, turned into metric ``T_src_to_t`` with the predicted K.
+
+    ``call(rotation [N, 3], translation [N, 3], intrinsics [N, 4], image [M, H, W, C])`` ->
+    ``(rotation [N, 3] rad, translation [N, 3] m)`` float32. ``reference`` = ``(fx/W, fy/H,
+    x0/W, y0/H)`` of K_ref (the initial intrinsics), in pixels of the image's size; at K =
+    K_ref the outputs pass unchanged.
+
+    With disparity d (px) and z = baseline * fx / d, a pixel p moves to
+    ``K R K^-1 p + K t d / (baseline fx)``, so the translation flow depends on K only through
+    ``e = K t / fx``. The group predicts ``e`` in K_ref's terms, ``e = K_ref t' / fx_ref``,
+    and ``t = fx K^-1 e``: the flow of t is then the same for every K (exactly), the focus of
+    expansion and t_z / fx included. A yaw r_y shifts the image by about fx r_y pixels (a pitch
+    by fy r_x); the group predicts those shifts in K_ref's pixels, ``r_y = r'_y fx_ref / fx``,
+    ``r_x = r'_x fy_ref / fy`` (the roll is unchanged). What a change of K still alters is the
+    rotation flow's second-order part, ``(u - x0)^2 r_y / fx``: eq. 9's signal.
+    """
+
+    def __init__(self, reference, **kwargs):
+        kwargs.setdefault("dtype", "float32")
+        super().__init__(**kwargs)
+        self.reference = tuple(float(v) for v in reference)
+        if len(self.reference) != 4 or min(self.reference[:2]) <= 0:
+            raise ValueError(f"the reference K must be (fx/W, fy/H, x0/W, y0/H) with positive "
+                             f"focal lengths, got {self.reference}")
+
+    def compute_output_spec(self, rotation, translation, intrinsics, image):
+        spec = keras.KerasTensor((rotation.shape[0], 3), dtype="float32")
+        return spec, spec
+
+    def call(self, rotation, translation, intrinsics, image):
+        w, h = tf.unstack(image_size(image))
+        fx_r, fy_r, x0_r, y0_r = (v * s for v, s in zip(self.reference, (w, h, w, h)))
+        fx, fy, x0, y0 = tf.unstack(tf.cast(intrinsics, tf.float32), axis=-1)
+        rx, ry, rz = tf.unstack(tf.cast(rotation, tf.float32), axis=-1)
+        tx, ty, tz = tf.unstack(tf.cast(translation, tf.float32), axis=-1)
+        rotation = tf.stack([rx * fy_r / fy, ry * fx_r / fx, rz], axis=-1)
+        # t = fx K^-1 K_ref t' / fx_ref, written out (K upper triangular, no skew).
+        gain = fx / fx_r
+        translation = tf.stack([gain * (fx_r * tx + (x0_r - x0) * tz) / fx,
+                                gain * (fy_r * ty + (y0_r - y0) * tz) / fy,
+                                gain * tz], axis=-1)
+        return rotation, translation
+
+    def get_config(self):
+        return {**super().get_config(), "reference": list(self.reference)}
