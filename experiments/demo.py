@@ -163,6 +163,12 @@ def _seconds_per_step(run_dir: Path) -> float | None:
     return timed[-1]["time_s"] / timed[-1]["step"] if timed else None
 
 
+def _precision(run_dir: Path) -> str:
+    """The precision the run trained at (``train.precision`` resolved where it ran)."""
+    from st_monodepth.rundir import RunDir
+    return RunDir(run_dir).read_data_info().get("precision", "not recorded (older run)")
+
+
 def _self_diagnosis(run_dir: Path) -> dict:
     """The training run's own verdict per parameter (``RUN/observability.json``)."""
     from st_monodepth.rundir import RunDir
@@ -188,6 +194,7 @@ def _summary(cfg, run, depth, depth_med, baseline, odom, intr_mean, infer, timin
             "run": run.describe(),
             "provenance": {"commit": C.code_version(), "machine": C.machine_summary(),
                            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())},
+            "precision": _precision(Path(run.run_dir)),
             "self_diagnosis": _self_diagnosis(Path(run.run_dir)),
             "timings_s": timings}
 
@@ -204,7 +211,7 @@ def _report(s, depth, odom, intr_reports):
              f"(training {s['timings_s']['train_s'] / 60:.1f} min"
              + (f", {s['train_step_s']:.3f} s per step" if s["train_step_s"] else "") + ").", "",
              f"Commit {s['provenance']['commit']}; {s['provenance']['machine']}; "
-             f"{s['provenance']['date']}. Run: {s['run']}.", "",
+             f"{s['provenance']['date']}. Run: {s['run']}; trained at {s['precision']}.", "",
              "Running mean of the learned intrinsics within 3 % of the truth (and staying there) "
              "from: " + "; ".join(
                  f"{k} step {v['step']} ({v['time_s'] / 60:.1f} min of training)"

@@ -5,7 +5,8 @@ A run folder holds::
     RUN/config.yaml          the resolved Config (written atomically); for
                              model.intrinsics_head=per_sequence its model.calibration_dates is
                              the date -> learned-K table (row i = date i)
-    RUN/data_info.json       training data facts: root, split, sample count, mean baseline
+    RUN/data_info.json       training data facts: root, split, sample count, mean baseline,
+                             and the precision train.precision resolved to
     RUN/checkpoints/         tf.train.CheckpointManager's ckpt-N files and its state file
     RUN/metrics.jsonl        one JSON object per logged training step
     RUN/val_metrics.jsonl    one JSON object per validation

@@ -20,6 +20,7 @@ from st_monodepth.config import Config
 from st_monodepth.data import kitti, pipeline
 from st_monodepth.losses import total_loss
 from st_monodepth.model import build_model
+from st_monodepth.rundir import RunDir
 
 TINY = ["data.height=32", "data.width=128", "model.num_blocks=4", "model.width_multiplier=0.125",
         "model.fc_units=[32, 32]", "model.pose_cnn_widths=[4, 8, 8, 16, 16, 16, 16]",
@@ -332,6 +333,7 @@ def test_train_on_kitti_root_sets_the_steps_from_epochs_in_a_copy(synthetic_root
 
     class RecordingTrainer:       # stands in for the real one: only the config handed over
         role = cluster.Role(0, 1)  # a one-process run's chief, which writes data_info.json
+        precision = "mixed_bfloat16"   # as "auto" resolves where bf16 is native
 
         def __init__(self, cfg, run_dir, *args, **kwargs):
             seen["cfg"] = cfg
@@ -350,6 +352,8 @@ def test_train_on_kitti_root_sets_the_steps_from_epochs_in_a_copy(synthetic_root
                                          epochs=2.0)
     assert steps == seen["cfg"].train.steps == math.ceil(2.0 * n / cfg.train.batch_size) != 7
     assert cfg.to_dict() == before and seen["cfg"].model == cfg.model
+    # The precision the trainer resolved is kept with the run, for reports written elsewhere.
+    assert RunDir(tmp_path / "run").read_data_info()["precision"] == "mixed_bfloat16"
 
 
 @pytest.mark.slow   # XLA's compile alone is ~30 s here

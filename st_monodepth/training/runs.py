@@ -90,7 +90,8 @@ def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | 
 
     ``epochs`` (if given) sets ``train.steps`` from the split size in a copy: ``cfg`` itself
     is never changed (the run's own ``RUN/config.yaml`` has the steps trained). Writes
-    ``RUN/data_info.json`` (root, split, sample count, mean baseline) next to the config.
+    ``RUN/data_info.json`` (root, split, sample count, mean baseline, the precision
+    ``train.precision`` resolved to on this machine) next to the config.
     """
     from ..data import kitti, pipeline
     train_set = kitti.RawDataset(data_root, kitti.read_split(split), cfg.data.src_offsets,
@@ -124,7 +125,10 @@ def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | 
             "n_train_samples": len(train_set), "n_val_samples": len(val_set) if val_set else 0,
             "baseline_m": float(np.mean([s.baseline_m for s in train_set.samples])),
             "intrinsics_gt_at_working_resolution": calibration.tolist(),
-            "steps_per_epoch": int(math.ceil(len(train_set) / cfg.train.batch_size))}
+            "steps_per_epoch": int(math.ceil(len(train_set) / cfg.train.batch_size)),
+            # "auto" differs between machines (bf16 only where it is native): the run keeps
+            # what it trained at, since reports may be written elsewhere.
+            "precision": trainer.precision}
     if trainer.role.is_chief:
         RunDir(trainer.run_dir).write_data_info(info)
     return trainer.fit(resume=resume, progress=progress, log_fn=log_fn)
