@@ -27,7 +27,6 @@ MotionPair = Literal["concat", "normalized_difference"]
 FcActivation = Literal["relu", "leaky_relu"]
 IntrinsicsMode = Literal["learned", "calibrated"]
 IntrinsicsHead = Literal["fc", "per_sequence"]
-PoseUnits = Literal["metric", "image"]
 LrSchedule = Literal["constant", "exponential", "step"]
 Precision = Literal["auto", "float32", "mixed_bfloat16"]
 OnNonFinite = Literal["stop", "skip"]
@@ -52,7 +51,6 @@ MOTION_PAIRS: tuple[str, ...] = get_args(MotionPair)
 FC_ACTIVATIONS: tuple[str, ...] = get_args(FcActivation)
 INTRINSICS_MODES: tuple[str, ...] = get_args(IntrinsicsMode)
 INTRINSICS_HEADS: tuple[str, ...] = get_args(IntrinsicsHead)
-POSE_UNITS: tuple[str, ...] = get_args(PoseUnits)
 LR_SCHEDULES: tuple[str, ...] = get_args(LrSchedule)
 PRECISIONS: tuple[str, ...] = get_args(Precision)
 ON_NONFINITE: tuple[str, ...] = get_args(OnNonFinite)
@@ -151,15 +149,6 @@ class ModelConfig:
     pose_cnn_kernels: tuple[int, ...] = (7, 5, 3, 3, 3, 3, 3)
     rotation_scale: float = 0.01      # radians per unit of the rotation FC output
     translation_scale: float = 0.1    # metres per unit of the translation FC output
-    # What the rotation and translation groups predict. "metric": R (rad) and t (m) directly,
-    # as the paper's FC groups do. "image": the same motion in the terms of the image of the
-    # initial K, turned into metric R and t with the predicted K (networks.motion
-    # .ImageAlignedMotion). Then a change of K leaves the flow's first-order part (yaw and
-    # pitch shifts, the focus of expansion, t_z / fx) unchanged, and the gradient K gets is
-    # only the part of the flow that tells the focal length and principal point apart;
-    # with "metric" it also carries every pair's pose error. The outputs are metric R, t
-    # either way.
-    pose_units: PoseUnits = "metric"
     # Intrinsics head: fx = softplus(a) * W, fy = softplus(b) * H, x0 = (0.5 + c) * W, ...
     # The initial values are drawn uniformly from these ranges (fractions of W or H), as the
     # paper initialises them randomly; seeded by train.seed.
@@ -376,10 +365,6 @@ def _check_combinations(cfg: Config) -> None:
                           "model.intrinsics: 'calibrated' takes K from the calibration; "
                           "use model.intrinsics=learned with per_sequence, or "
                           "model.intrinsics_head=fc with calibrated")
-    if m.pose_units == "image" and m.intrinsics_head == "per_sequence":
-        raise ConfigError("model.pose_units: 'image' turns the pose into metres and radians "
-                          "with the K of the heads' own pass, which per_sequence replaces "
-                          "afterwards; use model.pose_units=metric with per_sequence")
     check_shared_encoder_options(m)
 
 

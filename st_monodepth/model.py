@@ -53,9 +53,8 @@ from .layers import GradientScale, SmallMapConv2D, set_conv_gradients
 from .networks.common import (ARCHS, MOTION_FEATURES, Seeds, he, softplus_inverse, validate,
                               validate_motion)
 from .networks.depth import DepthDecoder, DepthEncoder, wire_depth_net as _wire_depth_net
-from .networks.motion import (CalibratedIntrinsics, FCGroup, ImageAlignedMotion,
-                              NormalizedDifference, PixelIntrinsics, PoseCNN, SequenceIntrinsics,
-                              code_norm)
+from .networks.motion import (CalibratedIntrinsics, FCGroup, NormalizedDifference,
+                              PixelIntrinsics, PoseCNN, SequenceIntrinsics, code_norm)
 
 __all__ = ["STMonoDepth", "build_model", "count_parameters", "forward_gflops",
            "flops_breakdown", "architecture_plan", "motion_feature_width", "profiled_flops",
@@ -133,8 +132,6 @@ class STMonoDepth(keras.Model):
         self.intrinsics_head = FCGroup(cfg.fc_units, 4, 1e-3, intr_bias, seeds,
                                        activation=cfg.fc_activation, name="intrinsics")
         self.pixel_intrinsics = PixelIntrinsics(name="intrinsics")
-        self.image_motion = (ImageAlignedMotion(self.init_intrinsics, name="pose_units")
-                             if cfg.pose_units == "image" else None)
         # Calibrated mode never calls the intrinsics group, so it has no variables; it is still
         # constructed so that every other layer gets the same seed in both modes.
         self.calibrated_intrinsics = (CalibratedIntrinsics(cfg.calibration, name="intrinsics")
@@ -219,12 +216,9 @@ class STMonoDepth(keras.Model):
         return code if self.code_norm is None else self.code_norm(code)
 
     def _motion_outputs(self, features, image) -> dict:
-        rotation = self.rotation_head.predict(features)
-        translation = self.translation_head.predict(features)
-        intrinsics = self._intrinsics(features, image)
-        if self.image_motion is not None:
-            rotation, translation = self.image_motion(rotation, translation, intrinsics, image)
-        return {"rotation": rotation, "translation": translation, "intrinsics": intrinsics}
+        return {"rotation": self.rotation_head.predict(features),
+                "translation": self.translation_head.predict(features),
+                "intrinsics": self._intrinsics(features, image)}
 
     def _intrinsics(self, features, image):
         """K of the functional models: per_sequence gives its default (they take no

@@ -157,14 +157,3 @@ def test_per_sequence_with_calibrated_intrinsics_is_refused_at_load(tmp_path):
     # Each alone, and per_sequence with learned K, are fine.
     Config().override(["model.intrinsics=calibrated", "model.intrinsics_head=fc"])
     Config().override(["model.intrinsics=learned", "model.intrinsics_head=per_sequence"])
-
-
-def test_image_pose_units_with_per_sequence_intrinsics_are_refused_at_load():
-    want = "model.pose_units: 'image' turns the pose into metres"
-    for order in (["model.pose_units=image", "model.intrinsics_head=per_sequence"],
-                  ["model.intrinsics_head=per_sequence", "model.pose_units=image"]):
-        with pytest.raises(ConfigError, match=want):
-            Config().override(order)
-    with pytest.raises(ConfigError, match="model.pose_units"):
-        Config().override(["model.pose_units=pixels"])
-    assert Config().override(["model.pose_units=image"]).model.pose_units == "image"

@@ -13,7 +13,6 @@ import pytest
 import tensorflow as tf
 
 from st_monodepth import export, inference, predictors, training
-from st_monodepth.config import Config
 from st_monodepth.data import kitti, pipeline
 from st_monodepth.evaluation import protocols
 from st_monodepth.model import build_model
@@ -298,23 +297,3 @@ def test_per_sequence_export_refuses_a_camera_other_than_its_default(per_sequenc
         export.export_model(model, tmp_path / "m", 0.54, np.asarray(default) * 1.1,
                             cfg.data.height, cfg.data.width)
     assert not (tmp_path / "m").exists()
-
-
-def test_image_pose_units_export_metric_motion(tmp_path):
-    """model.pose_units=image puts the conversion to metric R, t inside the network, so the
-    SavedModel's motion is the in-process model's, with no project code at load time."""
-    cfg = Config.load("cpu").override(["model.pose_units=image", "model.num_blocks=4",
-                                       "model.width_multiplier=0.25", "model.fc_units=[32, 16]"])
-    h, w = 32, 64
-    model = build_model(cfg.model, h, w, seed=3)
-    k = [0.7 * w, 2.3 * h, 0.57 * w, 0.56 * h]
-    out = export.export_saved_model(model, tmp_path / "saved", 0.54, k, h, w)
-    frames = tf.random.stateless_uniform([2, h, w, 3], seed=[7, 7])
-    want = model.motion(frames[:1], frames[1:], training=False)
-    loaded = tf.saved_model.load(str(out))     # kept: its functions need its variables
-    got = loaded.motion(frames[:1], frames[1:])
-    T = got["T_t_prime_to_t"].numpy()[0]
-    np.testing.assert_allclose(got["intrinsics"].numpy()[0], want["intrinsics"].numpy()[0],
-                               rtol=1e-5)
-    # T_t_prime_to_t is the model's T_src_to_t with the source t'.
-    np.testing.assert_allclose(T[:3, 3], want["translation"].numpy()[0], rtol=1e-4, atol=1e-7)

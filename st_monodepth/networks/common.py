@@ -5,8 +5,7 @@ import keras
 import numpy as np
 
 from ..config import (ARCHS, FC_ACTIVATIONS, INTRINSICS_HEADS, INTRINSICS_MODES, MOTION_FEATURES,
-                      MOTION_PAIRS, POSE_UNITS, ModelConfig, check_shared_encoder_options,
-                      scaled_widths)
+                      MOTION_PAIRS, ModelConfig, check_shared_encoder_options, scaled_widths)
 
 
 def validate(cfg: ModelConfig, height: int | None, width: int | None) -> None:
@@ -63,9 +62,6 @@ def validate_intrinsics_head(cfg: ModelConfig) -> None:
     if cfg.intrinsics == "calibrated":
         raise ValueError("model.intrinsics_head=per_sequence learns K; it cannot be combined "
                          "with model.intrinsics=calibrated")
-    if cfg.pose_units == "image":
-        raise ValueError("model.intrinsics_head=per_sequence replaces K after the heads ran; "
-                         "it cannot be combined with model.pose_units=image")
     dates = tuple(cfg.calibration_dates)
     if not dates:
         raise ValueError("model.intrinsics_head=per_sequence needs model.calibration_dates, "
@@ -76,11 +72,11 @@ def validate_intrinsics_head(cfg: ModelConfig) -> None:
 
 
 def validate_motion(cfg: ModelConfig) -> None:
-    """Raise ``ValueError`` for an unknown ``motion_features``, ``motion_pair``,
-    ``fc_activation`` or ``pose_units``, a negative code width, or a gradient share or pair
-    mode that needs the shared encoder on an arch without one (or a negative share)."""
+    """Raise ``ValueError`` for an unknown ``motion_features``, ``motion_pair`` or
+    ``fc_activation``, a negative code width, or a gradient share or pair mode that needs the
+    shared encoder on an arch without one (or a negative share)."""
     for key, allowed in (("motion_features", MOTION_FEATURES), ("motion_pair", MOTION_PAIRS),
-                         ("fc_activation", FC_ACTIVATIONS), ("pose_units", POSE_UNITS)):
+                         ("fc_activation", FC_ACTIVATIONS)):
         if getattr(cfg, key) not in allowed:
             raise ValueError(f"model.{key} must be one of {allowed}, got "
                              f"{getattr(cfg, key)!r}")
