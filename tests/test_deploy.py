@@ -34,19 +34,26 @@ DEPTH_REL = 1e-4
 TRANS_M, ROT_RAD, FX_PX = 0.01, 1e-3, 0.5
 
 
-@pytest.fixture(scope="session")
-def deploy_run(tmp_path_factory) -> Path:
-    """A run folder as the trainer leaves it (config, data_info, checkpoint), no training."""
-    cfg = tiny_config()
-    run = tmp_path_factory.mktemp("deploy_run")
+def _untrained_run(cfg, run: Path) -> Path:
+    """A run folder as the trainer leaves it (config, data_info, checkpoint), no training;
+    its model built under ``cfg.train.precision``, as the trainer builds it."""
+    run.mkdir(parents=True, exist_ok=True)
     cfg.save(run / "config.yaml")
     (run / "data_info.json").write_text(json.dumps({"baseline_m": BASELINE}))
     h, w = cfg.data.height, cfg.data.width
     set_precision(cfg.train.precision)
-    model = build_model(cfg.model, h, w, seed=cfg.train.seed)
+    try:
+        model = build_model(cfg.model, h, w, seed=cfg.train.seed)
+    finally:
+        set_precision("float32")
     ema = tf.Variable([0.58 * w, 1.92 * h, 0.49 * w, 0.46 * h], name="intrinsics_ema")
     tf.train.Checkpoint(model=model, intrinsics_ema=ema).save(str(run / "checkpoints" / "ckpt"))
     return run
+
+
+@pytest.fixture(scope="session")
+def deploy_run(tmp_path_factory) -> Path:
+    return _untrained_run(tiny_config(), tmp_path_factory.mktemp("deploy_run"))
 
 
 @pytest.fixture(scope="session")
@@ -105,6 +112,20 @@ def _assert_motion_agrees(got: dict, ref: dict) -> None:
     assert abs(float(got["intrinsics"][0]) - float(ref["intrinsics"][0])) <= FX_PX
     np.testing.assert_allclose(got["intrinsics"], ref["intrinsics"], atol=FX_PX)
     np.testing.assert_allclose(got["T_t_prime_to_t"], ref["T_t_prime_to_t"], atol=TRANS_M)
+
+
+def test_a_run_trained_in_bfloat16_exports_float32_graphs(deploy_run, exports, tmp_path):
+    """``train.precision=mixed_bfloat16`` (what ``auto`` picks where bf16 is native): the
+    export rebuilds the model in float32 from the same float32 variables, so LiteRT converts
+    to builtins and gives the depth of the float32 run with the same weights."""
+    run = _untrained_run(tiny_config("train.precision=mixed_bfloat16"), tmp_path / "run")
+    out = export.export_run(run, tmp_path / "litert", fmt="litert")
+    model, _, _ = training.load_trained_model(run)
+    assert model.dtype_policy.name == "float32"
+    frame = _frames(_train_hw(run), 1)[0]
+    got = predictors.open_model(out).depth(frame)["depth"]
+    ref = predictors.open_model(exports["litert"]).depth(frame)["depth"]
+    assert _median_rel(got, ref) <= DEPTH_REL
 
 
 @pytest.mark.parametrize("fmt", ["litert", "onnx"])

@@ -28,7 +28,10 @@ TINY = ["data.height=32", "data.width=128", "model.num_blocks=4", "model.width_m
         "train.checkpoint_every=4", "data.augment_color=true",
         # The cpu preset compiles the step with XLA; at this size compiling costs more than it
         # saves (test_xla_compiled_step_matches_the_graph_step covers the XLA step).
-        "train.jit_compile=false"]
+        "train.jit_compile=false",
+        # The suite computes alike on every CPU: "auto" would train in bf16 where it is native.
+        # The bf16 paths have their own tests, which set the policy themselves.
+        "train.precision=float32"]
 
 
 def tiny_config(*extra) -> Config:

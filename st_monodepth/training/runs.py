@@ -24,11 +24,17 @@ def load_trained_model(run_dir: str | os.PathLike, checkpoint: str | None = None
     predicted intrinsics, except for ``intrinsics_head=per_sequence``, whose learned values
     are exact: there it is their default, the K a date not in training gets
     (``model.learned_calibrations()``).
+
+    The model computes in float32 whatever ``train.precision`` the run trained at.
+    ``mixed_bfloat16`` keeps the variables in float32, so the checkpoint restores unchanged.
+    Evaluation, export and inference then give the same figures on every machine, and the
+    exported graphs convert: LiteRT's builtins and ONNX have no bfloat16 kernels, and
+    ``auto`` picks bf16 on a machine with native bf16.
     """
     from ..model import build_model
     run = RunDir(run_dir)
     cfg = run.load_config()
-    set_precision(cfg.train.precision)
+    set_precision("float32")
     model = build_model(cfg.model, cfg.data.height, cfg.data.width, seed=cfg.train.seed)
     intrinsics_ema = tf.Variable(tf.zeros([4]), trainable=False, name="intrinsics_ema")
     ckpt = tf.train.Checkpoint(model=model, intrinsics_ema=intrinsics_ema)
