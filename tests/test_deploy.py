@@ -114,7 +114,7 @@ def _assert_motion_agrees(got: dict, ref: dict) -> None:
     np.testing.assert_allclose(got["T_t_prime_to_t"], ref["T_t_prime_to_t"], atol=TRANS_M)
 
 
-def test_a_run_trained_in_bfloat16_exports_float32_graphs(deploy_run, exports, tmp_path):
+def test_a_run_trained_in_bfloat16_exports_float32_graphs(exports, tmp_path):
     """``train.precision=mixed_bfloat16`` (what ``auto`` picks where bf16 is native): the
     export rebuilds the model in float32 from the same float32 variables, so LiteRT converts
     to builtins and gives the depth of the float32 run with the same weights."""
