@@ -139,18 +139,30 @@ class DepthMotionModule(tf.Module):
     def _depth(self, image):
         shape = tf.shape(image)
         h, w = shape[1], shape[2]
-        disp = self._disparity(self._prepare(image))
-        disp = tf.image.resize(disp, tf.stack([h, w]), method="bilinear")[..., 0]
-        return self._metric(disp, w, self.baseline_m, self.intrinsics_train[0])
+
+        def compute():
+            disp = self._disparity(self._prepare(image))
+            disp = tf.image.resize(disp, tf.stack([h, w]), method="bilinear")[..., 0]
+            return self._metric(disp, w, self.baseline_m, self.intrinsics_train[0])
+
+        empty = tf.zeros(tf.stack([0, h, w]))
+        return _unless_empty(shape[0], compute, {"depth": empty, "disparity": empty})
 
     def _motion(self, image_t, image_t_prime):
         shape = tf.shape(image_t)
         h, w = tf.cast(shape[1], tf.float32), tf.cast(shape[2], tf.float32)
-        out = self._pose(self.model.motion(self._prepare(image_t), self._prepare(image_t_prime)))
-        sx = w / tf.cast(self.train_width, tf.float32)
-        sy = h / tf.cast(self.train_height, tf.float32)
-        out["intrinsics"] = geometry.scale_intrinsics(out["intrinsics"], sx, sy)
-        return out
+
+        def compute():
+            out = self._pose(self.model.motion(self._prepare(image_t),
+                                               self._prepare(image_t_prime)))
+            sx = w / tf.cast(self.train_width, tf.float32)
+            sy = h / tf.cast(self.train_height, tf.float32)
+            out["intrinsics"] = geometry.scale_intrinsics(out["intrinsics"], sx, sy)
+            return out
+
+        empty = {"T_t_prime_to_t": tf.zeros([0, 4, 4]), "rotation": tf.zeros([0, 3]),
+                 "translation": tf.zeros([0, 3]), "intrinsics": tf.zeros([0, 4])}
+        return _unless_empty(shape[0], compute, empty)
 
     @tf.function(jit_compile=False)
     def depth(self, image):
@@ -297,6 +309,14 @@ def export_model(model, out_dir: str | os.PathLike, baseline_m: float, intrinsic
                 from .export_onnx import export_onnx
                 export_onnx(module, stage, meta)
     return out_dir
+
+
+def _unless_empty(batch, compute, empty: dict) -> dict:
+    """``compute()`` for a batch of at least one frame, ``empty`` (zero-length outputs) for
+    none. With oneDNN's ops on (TensorFlow's default on AVX-512 CPUs), its fused convolution
+    rejects a zero-size batch ("input depth must be evenly divisible by filter depth: 3 vs
+    4", TF 2.22), where the plain kernels return empty outputs."""
+    return tf.cond(batch > 0, compute, lambda: empty)
 
 
 def _is_export(folder: Path) -> bool:

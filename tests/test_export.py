@@ -85,6 +85,21 @@ def test_exported_model_matches_in_process_model(synthetic_root, trained_run, ex
     assert out["depth"].shape == batch.shape[:3]
 
 
+def test_an_empty_batch_gives_empty_outputs(exported):
+    """[0, H, W, 3] through the SavedModel: zero-length outputs of the right shapes, also
+    where oneDNN's fused convolution rejects a zero-size batch (AVX-512 CPUs)."""
+    m = tf.saved_model.load(str(exported))
+    none = tf.zeros([0, 40, 100, 3], tf.uint8)
+    d = m.depth(none)
+    assert d["depth"].shape == d["disparity"].shape == (0, 40, 100)
+    mo = m.motion(none, none)
+    assert mo["T_t_prime_to_t"].shape == (0, 4, 4) and mo["intrinsics"].shape == (0, 4)
+    assert mo["rotation"].shape == mo["translation"].shape == (0, 3)
+    frame = tf.zeros([1, 40, 100, 3], tf.uint8)     # and one frame still runs the network
+    assert m.depth(frame)["depth"].shape == (1, 40, 100)
+    assert m.motion(frame, frame)["intrinsics"].shape == (1, 4)
+
+
 def test_depth_is_metric_and_size_independent(synthetic_root, exported):
     m, meta = export.load_predictor(model=exported)
     frame = _frames(synthetic_root, 1)[0]
