@@ -31,6 +31,7 @@ LrSchedule = Literal["constant", "exponential", "step"]
 Precision = Literal["auto", "float32", "mixed_bfloat16"]
 OnNonFinite = Literal["stop", "skip"]
 Strategy = Literal["default", "mirrored", "multiworker"]
+TemporalInvalid = Literal["masked", "unwarped"]
 # How the stride-1 convolutions compute their gradients (st_monodepth.layers, "Gradients as
 # forward convolutions"): "auto" = "forward" without a GPU where TensorFlow's oneDNN ops are off.
 ConvGradients = Literal["auto", "forward", "tensorflow"]
@@ -184,6 +185,13 @@ class LossConfig:
     # and the steps over which its weight then ramps linearly to lambda_te.
     temporal_start_step: int = 0
     temporal_ramp_steps: int = 0
+    # Temporal pixels whose warp leaves the source image (or goes behind its camera):
+    # "masked" averages over the valid pixels only, which is 0 when none is valid, so a K
+    # that throws every pixel out of the image silences the term; "unwarped" averages over
+    # every pixel and counts an invalid one at its error against the unwarped source. On the
+    # demo's three seeds "unwarped" gave better depth and fx but a worse mean t_ate
+    # (results/temporal_validity), so the presets keep "masked".
+    temporal_invalid: TemporalInvalid = "masked"
 
 
 @dataclass

@@ -10,7 +10,9 @@
 Normalisation: every l_* is a mean over pixels (the paper's 1/N) and over the images it is
 computed for, i.e. the stereo terms are averaged over the B·F frames of the batch (t and every
 t') and the temporal term is a masked mean over the valid pixels of all B·S (t, t') pairs
-pooled together (so it is an average over sources, weighted by their valid-pixel counts). The
+pooled together (so it is an average over sources, weighted by their valid-pixel counts), or
+with ``loss.temporal_invalid: unwarped`` a mean over every pixel in which an invalid one
+counts at its unwarped error (:func:`temporal_term` says why). The
 scales are summed, not averaged (as in monodepth), with the image pyramid built by 2x2 average
 pooling (area resampling) and the intrinsics rescaled to every level with the pixel-centre
 convention of :func:`geometry.scale_intrinsics`.
@@ -19,7 +21,8 @@ Conventions: SSIM uses 3x3 mean-pooled statistics on reflect-padded images, so e
 the size of its image and can be masked pixel by pixel; photometric maps are channel-averaged.
 The stereo reconstructions are not masked (as in monodepth): the strip of one view that the
 other camera never saw is sampled with a replicated border and stays in the mean. The temporal
-term is masked to pixels that land inside the source image in front of the camera.
+term is masked to pixels that land inside the source image in front of the camera (or, with
+``unwarped``, the others keep their unwarped error).
 Model outputs are cast to float32 first, so a ``mixed_bfloat16`` model can feed them directly;
 degenerate outputs (disparity 0 or 1, huge poses, focal lengths <= 0) give finite values and
 gradients through the clamps of :mod:`st_monodepth.geometry` and a 0.01 px focal floor.
@@ -297,13 +300,31 @@ def temporal_error_map(target, source, disp_l_target, rotation, translation, int
 
 
 def temporal_term(target, source, disp_l_target, rotation, translation, intrinsics, baseline_m,
-                  alpha: float = 0.85, min_depth: float = 0.1,
-                  max_depth: float = 200.0) -> tf.Tensor:
-    """Temporal photometric loss at one scale: :func:`temporal_error_map` averaged over the
-    valid pixels of all N pairs (scalar). Arguments as in :func:`temporal_error_map`."""
+                  alpha: float = 0.85, min_depth: float = 0.1, max_depth: float = 200.0,
+                  invalid: str = "masked") -> tf.Tensor:
+    """Temporal photometric loss at one scale (scalar) over all N pairs: :func:`temporal_error_map`
+    averaged over the valid pixels (``invalid="masked"``), or over every pixel with an invalid
+    one (outside the source image, behind its camera) counted at its error against the unwarped
+    source (``"unwarped"``, ``loss.temporal_invalid``). Other arguments as in
+    :func:`temporal_error_map`.
+
+    The masked mean is 0 when no pixel is valid: a pose or K that throws every pixel out of
+    the image silences the term at a loss below any correct warp's, with a zero gradient,
+    and as pixels leave, the few valid ones weigh ever more. A run of the cpu preset went
+    there (development camera narrow_dev2: x0 -8500 px, fx 5000 px and a temporal term of
+    0.000 from step 800; results/temporal_validity). With ``"unwarped"`` an invalid pixel
+    costs what it would without warping, a constant of the images (no gradient), so leaving
+    the image never beats a warp that explains the pixel.
+    """
+    if invalid not in ("masked", "unwarped"):
+        raise ValueError(f"invalid must be 'masked' or 'unwarped', got {invalid!r}")
     error, valid = temporal_error_map(target, source, disp_l_target, rotation, translation,
                                       intrinsics, baseline_m, alpha, min_depth, max_depth)
-    return masked_mean(error, valid)
+    if invalid == "masked":
+        return masked_mean(error, valid)
+    unwarped = tf.stop_gradient(photometric_error(target, source, alpha))
+    valid = tf.cast(valid, error.dtype)
+    return tf.reduce_mean(valid * error + (1.0 - valid) * tf.cast(unwarped, error.dtype))
 
 
 # -- total -----------------------------------------------------------------------------------
@@ -379,7 +400,8 @@ def total_loss(batch: Mapping[str, tf.Tensor], outputs: Mapping[str, object], cf
         sy = tf.cast(h_s, f32) / tf.cast(height, f32)
         intr_s = geometry.scale_intrinsics(intr_flat, sx, sy)
         temporal_sum += temporal_term(target, source, disp_t, rot_flat, trans_flat, intr_s,
-                                      base_flat, cfg.alpha, cfg.min_depth_m, cfg.max_depth_m)
+                                      base_flat, cfg.alpha, cfg.min_depth_m, cfg.max_depth_m,
+                                      cfg.temporal_invalid)
 
     temporal_weight = tf.cast(temporal_weight, f32)
     terms = {

@@ -93,6 +93,39 @@ def test_photometric_error_values():
     np.testing.assert_allclose(losses.photometric_error(a, b, alpha=0.0).numpy(), 0.1, rtol=1e-10)
 
 
+def test_a_warp_that_leaves_the_image_costs_nothing_masked_and_the_unwarped_error_else():
+    """All pixels thrown out of the source image (x0 far outside, as a diverged K): the
+    masked mean is 0, below any correct warp's; loss.temporal_invalid=unwarped gives the
+    unwarped error instead. Neither has a gradient to the pose or K there."""
+    batch, outputs = _fake(b=1, f=2, h=16, w=32, scales=1, disp_value=0.05)
+    target, source = batch["left"][:, 0], batch["left"][:, 1]
+    rotation, translation = tf.zeros([1, 3]), tf.constant([[0.0, 0.0, 1.0]])
+    far = tf.Variable([[18.0, 30.0, -8500.0, 8.0]])
+    masked = losses.temporal_term(target, source, tf.fill([1, 16, 32], 0.05), rotation,
+                                  translation, far, tf.constant([BASELINE]))
+    assert float(masked) == 0.0
+    with tf.GradientTape() as tape:
+        term = losses.temporal_term(target, source, tf.fill([1, 16, 32], 0.05), rotation,
+                                    translation, far, tf.constant([BASELINE]),
+                                    invalid="unwarped")
+    _, valid = losses.temporal_error_map(target, source, tf.fill([1, 16, 32], 0.05), rotation,
+                                         translation, far, tf.constant([BASELINE]))
+    assert float(tf.reduce_max(valid)) == 0.0
+    unwarped = float(tf.reduce_mean(losses.photometric_error(target, source)))
+    assert unwarped > 0.1
+    np.testing.assert_allclose(float(term), unwarped, rtol=1e-6)
+    grad = tape.gradient(term, far)
+    assert grad is None or float(tf.reduce_max(tf.abs(grad))) == 0.0
+    # The identity warp of an identical pair is valid everywhere and costs nothing.
+    same = losses.temporal_term(target, target, tf.fill([1, 16, 32], 0.05), rotation,
+                                tf.zeros([1, 3]), tf.constant([[18.0, 30.0, 16.0, 8.0]]),
+                                tf.constant([BASELINE]), invalid="unwarped")
+    assert float(same) < 1e-6
+    with pytest.raises(ValueError, match="'masked' or 'unwarped'"):
+        losses.temporal_term(target, source, tf.fill([1, 16, 32], 0.05), rotation,
+                             translation, far, tf.constant([BASELINE]), invalid="border")
+
+
 def test_masked_mean():
     values = tf.constant([[1.0, 2.0], [3.0, 4.0]])
     assert float(losses.masked_mean(values, [[1, 0], [0, 1]])) == 2.5
@@ -288,12 +321,15 @@ def test_total_loss_mixed_precision_outputs_and_dynamic_shapes():
                                    rtol=1e-5)
 
 
-def test_total_loss_normalisation_matches_the_single_scale_terms():
+@pytest.mark.parametrize("invalid", ["masked", "unwarped"])
+def test_total_loss_normalisation_matches_the_single_scale_terms(invalid):
     """One scale by hand: stereo terms averaged over all B·F frames, the temporal term a
-    masked mean over all B·S (t, t') pairs, weights applied."""
+    mean over all B·S (t, t') pairs (of the valid pixels, or of every pixel with the invalid
+    ones at their unwarped error), weights applied."""
     b, f, h, w = 2, 3, 16, 32
     batch, outputs = _fake(b=b, f=f, h=h, w=w, scales=1)
-    cfg = dataclasses.replace(LossConfig(), num_scales=1, lambda_p=0.7, lambda_te=1.3)
+    cfg = dataclasses.replace(LossConfig(), num_scales=1, lambda_p=0.7, lambda_te=1.3,
+                              temporal_invalid=invalid)
     _, terms = losses.total_loss(batch, outputs, cfg, temporal_weight=0.5)
     left = batch["left"].reshape(-1, h, w, 3)
     right = batch["right"].reshape(-1, h, w, 3)
@@ -305,16 +341,22 @@ def test_total_loss_normalisation_matches_the_single_scale_terms():
                                rtol=1e-5)
     np.testing.assert_allclose(float(terms["smoothness"]), 0.1 * float(stereo["smoothness"]),
                                rtol=1e-5)
-    errors, masks = [], []
+    pixels, masks, invalid_share = [], [], []
     for i in range(b):
         for j in range(1, f):
+            target, source = batch["left"][i:i + 1, 0], batch["left"][i:i + 1, j]
             e, m = losses.temporal_error_map(
-                batch["left"][i:i + 1, 0], batch["left"][i:i + 1, j], disp[i:i + 1, 0, ..., 0],
+                target, source, disp[i:i + 1, 0, ..., 0],
                 outputs["rotation"][i:i + 1, j - 1], outputs["translation"][i:i + 1, j - 1],
                 outputs["intrinsics"][i:i + 1, j - 1], batch["baseline_m"][i:i + 1])
-            errors.append(e.numpy())
+            unwarped = losses.photometric_error(target, source).numpy()
+            pixels.append(np.where(m.numpy() > 0, e.numpy(), unwarped))
             masks.append(m.numpy())
-    pooled = np.sum(np.stack(errors) * np.stack(masks)) / np.sum(np.stack(masks))
+            invalid_share.append((m.numpy() == 0).mean())
+    assert 0 < np.mean(invalid_share) < 1          # both kinds of pixel are in the batch
+    masks = np.stack(masks)
+    pooled = (np.sum(np.stack(pixels) * masks) / np.sum(masks) if invalid == "masked"
+              else np.mean(np.stack(pixels)))
     np.testing.assert_allclose(float(terms["temporal"]), 1.3 * 0.5 * pooled, rtol=1e-5)
 
 
