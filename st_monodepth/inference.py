@@ -213,5 +213,6 @@ def run_inference(model_dir: str | os.PathLike, input_path: str | os.PathLike,
     # Metric depth is B fx / d: say so where the scale rests on an fx the footage left open.
     summary["metric_scale_warning"] = obs.get("warning")
     summary["motion_warning"] = obs.get("motion_warning")
+    summary["intrinsics_warning"] = obs.get("intrinsics_warning")
     atomic_write_text(out / "intrinsics.json", json.dumps(summary, indent=2))
     return summary

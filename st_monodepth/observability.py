@@ -168,6 +168,27 @@ def metric_scale_warning(report: dict[str, dict[str, Any]]) -> str | None:
             "turns, or use model.intrinsics=calibrated with the rig's calibration.")
 
 
+def implausible_intrinsics_warning(intrinsics: Sequence[float], width: float,
+                                   height: float) -> str | None:
+    """A one-line warning when a learned ``(fx, fy, x0, y0)`` (pixels at ``width x height``)
+    is no camera's: a principal point outside the image, or a focal length that is not
+    positive. No lens used for such footage has its principal point outside the frame; a
+    learned one there has diverged (the cpu preset's K once went to x0 = -8500 px within 25
+    steps, results/temporal_validity), and depth, pose and the verdicts above are then
+    meaningless."""
+    k = dict(zip(INTRINSICS_NAMES, (float(v) for v in intrinsics)))
+    problems = [f"{n} = {k[n]:.1f} px is not positive" for n in ("fx", "fy")
+                if not k[n] > 0]
+    problems += [f"{n} = {k[n]:.1f} px lies outside the image (0 to {size:g} px)"
+                 for n, size in (("x0", width), ("y0", height)) if not 0.0 <= k[n] <= size]
+    if not problems:
+        return None
+    return ("the learned intrinsics are not a camera's: " + "; ".join(problems) + ". The run "
+            "has diverged: do not use its depth or egomotion. Train again with a lower "
+            "intrinsics learning rate (train.lr_multipliers) or another train.seed, or use "
+            "model.intrinsics=calibrated with the rig's calibration.")
+
+
 THRESHOLDS_TEXT = (f"determined: eq. 9 bound <= {DETERMINED_BELOW:g} x the focal length and >= "
                    f"{MIN_INFORMATIVE_PAIRS[DETERMINED]} informative pairs; weakly determined: "
                    f"<= {WEAKLY_BELOW:g} x and >= {MIN_INFORMATIVE_PAIRS[WEAKLY_DETERMINED]} "
@@ -310,9 +331,10 @@ def jsonable(value: Any) -> Any:
 
 
 def report_warnings(report: dict[str, Any]) -> list[str]:
-    """The warnings of an ``observability.json`` report: metric scale on an undetermined fx,
-    and a pose head that answered every pair alike."""
-    return [report[key] for key in ("warning", "motion_warning") if report.get(key)]
+    """The warnings of an ``observability.json`` report: intrinsics that are no camera's,
+    metric scale on an undetermined fx, and a pose head that answered every pair alike."""
+    return [report[key] for key in ("intrinsics_warning", "warning", "motion_warning")
+            if report.get(key)]
 
 
 def summary_lines(report: dict[str, Any]) -> list[str]:

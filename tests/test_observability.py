@@ -122,6 +122,20 @@ def test_a_reports_warnings_are_listed_and_summarised():
     assert obs.report_warnings({"warning": None}) == []   # reports that predate motion_warning
 
 
+def test_intrinsics_that_are_no_cameras_are_named_in_a_warning():
+    assert obs.implausible_intrinsics_warning([148.7, 123.1, 125.2, 29.1], 256, 64) is None
+    assert obs.implausible_intrinsics_warning([148.7, 123.1, 0.0, 64.0], 256, 64) is None
+    # The diverged run of results/temporal_validity at step 800.
+    msg = obs.implausible_intrinsics_warning([4979.9, 42.0, -8501.1, 36.0], 256, 64)
+    assert msg.startswith("the learned intrinsics are not a camera's: x0 = -8501.1 px lies "
+                          "outside the image (0 to 256 px). The run has diverged")
+    msg = obs.implausible_intrinsics_warning([0.0, 30.0, 125.0, 80.0], 256, 64)
+    assert "fx = 0.0 px is not positive" in msg and "y0 = 80.0 px lies outside" in msg
+    assert "nan" in obs.implausible_intrinsics_warning([float("nan"), 30, 125, 30], 256, 64)
+    report = {"intrinsics_warning": msg, "warning": "fx is not determined"}
+    assert obs.report_warnings(report) == [msg, "fx is not determined"]
+
+
 def test_self_diagnosis_with_no_rotation_logs_none_not_infinity():
     d = obs.SelfDiagnosis(window_steps=5, pairs_per_step=2, width=W, height=H)
     d.update(1, dict.fromkeys(obs.SelfDiagnosis.FIELDS, 0.0))

@@ -83,6 +83,21 @@ def test_short_run_writes_config_metrics_checkpoints(synthetic_root, tmp_path):
     # full window anyway.
     assert all(r["rotation_spread_max"] > 0 and not r["motion_collapsed"] for r in records)
     assert report["motion_warning"] is None
+    assert report["intrinsics_warning"] is None
+
+
+@pytest.mark.slow   # 13-58 s here: make test stays within 8 min; make test-all runs it
+def test_a_principal_point_outside_the_image_is_warned_about(synthetic_root, tmp_path, capsys):
+    """A K that is no camera's (here x0 starts at 1.5-1.6 W, as a diverged run's would be) is
+    printed once during training and kept in observability.json."""
+    cfg = tiny_config("model.init_x0_range=[1.5, 1.6]")
+    _trainer(cfg, synthetic_root, tmp_path / "run").fit(steps=3, progress=False)
+    err = capsys.readouterr().err
+    assert err.count("the learned intrinsics are not a camera's") == 1
+    assert "step 1: the learned intrinsics are not a camera's: x0 = " in err
+    report = json.loads((tmp_path / "run" / observability.REPORT_FILE).read_text())
+    assert "lies outside the image (0 to 128 px)" in report["intrinsics_warning"]
+    assert observability.report_warnings(report)[0] == report["intrinsics_warning"]
 
 
 @pytest.mark.slow   # 13-58 s here: make test stays within 8 min; make test-all runs it

@@ -153,6 +153,7 @@ class Trainer:
             cfg.train.observability_window, pairs, cfg.data.width, cfg.data.height,
             pairs_per_replica=pairs // self.strategy.num_replicas_in_sync)
         self._motion_warned = False
+        self._k_warned = False
         self._stop_signal: int | None = None
 
     # -- checkpoints ---------------------------------------------------------------------------
@@ -268,6 +269,12 @@ class Trainer:
                 if chief and not self._motion_warned and self.diagnosis.motion_collapsed():
                     _warn(f"step {step}: " + self.diagnosis.motion_warning())
                     self._motion_warned = True
+                if chief and not self._k_warned:
+                    k_warning = observability.implausible_intrinsics_warning(
+                        intr_np, cfg.data.width, cfg.data.height)
+                    if k_warning:
+                        _warn(f"step {step}: " + k_warning)
+                        self._k_warned = True
                 if chief and (step % cfg.train.log_every == 0 or step == total):
                     record = self._record(step, terms, intr_np, batch, tw, time.perf_counter() - t0)
                     append_jsonl(log_file, record, self.metrics_path)
@@ -335,6 +342,8 @@ class Trainer:
                   "resolution": [self.cfg.data.width, self.cfg.data.height],
                   "source": source, "thresholds": observability.THRESHOLDS_TEXT,
                   "parameters": params,
+                  "intrinsics_warning": observability.implausible_intrinsics_warning(
+                      intr, self.cfg.data.width, self.cfg.data.height),
                   "warning": observability.metric_scale_warning(params),
                   "motion_warning": self.diagnosis.motion_warning()}
         atomic_write_text(self.observability_path,
