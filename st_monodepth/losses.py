@@ -29,12 +29,12 @@ gradients through the clamps of :mod:`st_monodepth.geometry` and a 0.01 px focal
 """
 from __future__ import annotations
 
-from typing import Mapping
+from typing import Mapping, get_args
 
 import tensorflow as tf
 
 from st_monodepth import geometry
-from st_monodepth.config import LossConfig
+from st_monodepth.config import LossConfig, TemporalInvalid
 
 __all__ = [
     "SSIM_C1", "SSIM_C2", "ssim", "photometric_error", "masked_mean", "image_pyramid",
@@ -316,8 +316,8 @@ def temporal_term(target, source, disp_l_target, rotation, translation, intrinsi
     costs what it would without warping, a constant of the images (no gradient), so leaving
     the image never beats a warp that explains the pixel.
     """
-    if invalid not in ("masked", "unwarped"):
-        raise ValueError(f"invalid must be 'masked' or 'unwarped', got {invalid!r}")
+    if invalid not in get_args(TemporalInvalid):
+        raise ValueError(f"invalid must be one of {get_args(TemporalInvalid)}, got {invalid!r}")
     error, valid = temporal_error_map(target, source, disp_l_target, rotation, translation,
                                       intrinsics, baseline_m, alpha, min_depth, max_depth)
     if invalid == "masked":

@@ -174,8 +174,8 @@ def implausible_intrinsics_warning(intrinsics: Sequence[float], width: float,
     is no camera's: a principal point outside the image, or a focal length that is not
     positive. No lens used for such footage has its principal point outside the frame; a
     learned one there has diverged (the cpu preset's K once went to x0 = -8500 px within 25
-    steps, results/temporal_validity), and depth, pose and the verdicts above are then
-    meaningless."""
+    steps, results/temporal_validity), and the run's depth, pose and eq. 9 verdicts then
+    mean nothing."""
     k = dict(zip(INTRINSICS_NAMES, (float(v) for v in intrinsics)))
     problems = [f"{n} = {k[n]:.1f} px is not positive" for n in ("fx", "fy")
                 if not k[n] > 0]

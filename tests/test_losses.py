@@ -121,7 +121,7 @@ def test_a_warp_that_leaves_the_image_costs_nothing_masked_and_the_unwarped_erro
                                 tf.zeros([1, 3]), tf.constant([[18.0, 30.0, 16.0, 8.0]]),
                                 tf.constant([BASELINE]), invalid="unwarped")
     assert float(same) < 1e-6
-    with pytest.raises(ValueError, match="'masked' or 'unwarped'"):
+    with pytest.raises(ValueError, match=r"one of \('masked', 'unwarped'\), got 'border'"):
         losses.temporal_term(target, source, tf.fill([1, 16, 32], 0.05), rotation,
                              translation, far, tf.constant([BASELINE]), invalid="border")
 
