@@ -323,8 +323,7 @@ def temporal_term(target, source, disp_l_target, rotation, translation, intrinsi
     if invalid == "masked":
         return masked_mean(error, valid)
     unwarped = tf.stop_gradient(photometric_error(target, source, alpha))
-    valid = tf.cast(valid, error.dtype)
-    return tf.reduce_mean(valid * error + (1.0 - valid) * tf.cast(unwarped, error.dtype))
+    return tf.reduce_mean(tf.where(valid > 0, error, unwarped))
 
 
 # -- total -----------------------------------------------------------------------------------

@@ -97,33 +97,31 @@ def test_a_warp_that_leaves_the_image_costs_nothing_masked_and_the_unwarped_erro
     """All pixels thrown out of the source image (x0 far outside, as a diverged K): the
     masked mean is 0, below any correct warp's; loss.temporal_invalid=unwarped gives the
     unwarped error instead. Neither has a gradient to the pose or K there."""
-    batch, outputs = _fake(b=1, f=2, h=16, w=32, scales=1, disp_value=0.05)
+    batch, _ = _fake(b=1, f=2, h=16, w=32, scales=1)
     target, source = batch["left"][:, 0], batch["left"][:, 1]
-    rotation, translation = tf.zeros([1, 3]), tf.constant([[0.0, 0.0, 1.0]])
+    disp, baseline = tf.fill([1, 16, 32], 0.05), tf.constant([BASELINE])
+    rotation, forward = tf.zeros([1, 3]), tf.constant([[0.0, 0.0, 1.0]])
     far = tf.Variable([[18.0, 30.0, -8500.0, 8.0]])
-    masked = losses.temporal_term(target, source, tf.fill([1, 16, 32], 0.05), rotation,
-                                  translation, far, tf.constant([BASELINE]))
-    assert float(masked) == 0.0
+
+    def term(src, translation, intrinsics, **kw):
+        return losses.temporal_term(target, src, disp, rotation, translation, intrinsics,
+                                    baseline, **kw)
+    assert float(term(source, forward, far)) == 0.0
     with tf.GradientTape() as tape:
-        term = losses.temporal_term(target, source, tf.fill([1, 16, 32], 0.05), rotation,
-                                    translation, far, tf.constant([BASELINE]),
-                                    invalid="unwarped")
-    _, valid = losses.temporal_error_map(target, source, tf.fill([1, 16, 32], 0.05), rotation,
-                                         translation, far, tf.constant([BASELINE]))
+        unwarped_term = term(source, forward, far, invalid="unwarped")
+    _, valid = losses.temporal_error_map(target, source, disp, rotation, forward, far, baseline)
     assert float(tf.reduce_max(valid)) == 0.0
     unwarped = float(tf.reduce_mean(losses.photometric_error(target, source)))
     assert unwarped > 0.1
-    np.testing.assert_allclose(float(term), unwarped, rtol=1e-6)
-    grad = tape.gradient(term, far)
+    np.testing.assert_allclose(float(unwarped_term), unwarped, rtol=1e-6)
+    grad = tape.gradient(unwarped_term, far)
     assert grad is None or float(tf.reduce_max(tf.abs(grad))) == 0.0
     # The identity warp of an identical pair is valid everywhere and costs nothing.
-    same = losses.temporal_term(target, target, tf.fill([1, 16, 32], 0.05), rotation,
-                                tf.zeros([1, 3]), tf.constant([[18.0, 30.0, 16.0, 8.0]]),
-                                tf.constant([BASELINE]), invalid="unwarped")
+    same = term(target, tf.zeros([1, 3]), tf.constant([[18.0, 30.0, 16.0, 8.0]]),
+                invalid="unwarped")
     assert float(same) < 1e-6
     with pytest.raises(ValueError, match=r"one of \('masked', 'unwarped'\), got 'border'"):
-        losses.temporal_term(target, source, tf.fill([1, 16, 32], 0.05), rotation,
-                             translation, far, tf.constant([BASELINE]), invalid="border")
+        term(source, forward, far, invalid="border")
 
 
 def test_masked_mean():
