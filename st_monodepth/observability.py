@@ -17,12 +17,16 @@ run                    bound / fx (RMS)    what was learned
 synthetic wide camera  0.19                fx to 4.9 % (0.4 % at 2500 steps)
 synthetic KITTI-like   0.23                fx to 2.4 %
 ``make demo``          0.24                fx to 1.9 %
+narrow, development    0.47, 0.51          fx 8.2 / 6.1 % low after 7700 steps, 4.0 % after
+                                           9700, pose head alive (self-diagnosed 0.39-0.42)
 synthetic narrow       0.54                fx 51 % off (started below the truth)
 genuine KITTI drive    2.25                fx did not move (+31 %)
 any fy of these        14 - 110            fy 38 - 80 % off
 =====================  ==================  ===============================================
 
-hence *determined* up to 0.5 (above every run that learned, below the narrow camera),
+hence *determined* up to 0.3 (above every run that learned fx to a few per cent at the
+preset's 1800 steps, below the narrow development cameras, whose fx was still 4-8 % low
+after four to five times as many),
 *weakly determined* up to 1.5 (below the genuine drive that did not move) and *not
 determined* beyond. A verdict also needs enough pairs that carry the signal on their own (a
 per-pair bound below the focal length itself): a handful of sharp turns in long straight
@@ -51,7 +55,7 @@ CALIBRATED = "calibrated"          # K taken from the calibration, nothing to de
 VERDICTS = (DETERMINED, WEAKLY_DETERMINED, NOT_DETERMINED, CALIBRATED)
 
 # Thresholds on bound / focal length (RMS aggregation); see the module docstring.
-DETERMINED_BELOW = 0.5
+DETERMINED_BELOW = 0.3
 WEAKLY_BELOW = 1.5
 # Pairs whose own bound is below the focal length (|r| >= 2 f / size²) needed for each verdict.
 MIN_INFORMATIVE_PAIRS = {DETERMINED: 100, WEAKLY_DETERMINED: 10}

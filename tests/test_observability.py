@@ -34,6 +34,7 @@ def test_bound_is_eq_9_and_infinite_without_rotation():
     (0.24, 1000, obs.DETERMINED),          # the demo: fx learned to 1.9 %
     (0.19, 1000, obs.DETERMINED),          # the wide camera
     (0.54, 1000, obs.WEAKLY_DETERMINED),   # the narrow camera: fx 51 % off
+    (0.41, 1000, obs.WEAKLY_DETERMINED),   # narrow development runs: fx 4-8 % low, head alive
     (2.25, 1000, obs.NOT_DETERMINED),      # the genuine KITTI drive: fx did not move
     (17.7, 1000, obs.NOT_DETERMINED),      # any fy of these runs
     (0.24, 40, obs.WEAKLY_DETERMINED),     # too few pairs carry the signal
