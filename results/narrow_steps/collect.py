@@ -1,20 +1,23 @@
 # Collects this folder's narrow_steps.json from the runs of README.md: per run, the running
 # mean of fx and x0 (what export stores) every 300 steps, the largest rotation spread of the
 # last 100 logged steps, and the held-out figures of the run's intrinsics_recovery.json.
-#   .venv/bin/python results/narrow_steps/collect.py LABEL=RUN_DIR=RECOVERY_JSON ... --out F
+#   .venv/bin/python results/narrow_steps/collect.py CAMERA=RUN_DIR=RECOVERY_JSON ... --out F
 import argparse
 import json
 import math
 from pathlib import Path
 
+from st_monodepth.rundir import RunDir, read_jsonl
+
 
 def collect(run_dir: Path, recovery_json: Path, camera: str) -> dict:
-    records = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
+    records = read_jsonl(RunDir(run_dir).metrics)
     logged = [r for r in records if "fx_ema" in r]
     last = logged[-1]["step"]
     spreads = [math.sqrt(max(r["rotation_spread_ms"], 0.0)) for r in records
                if "rotation_spread_ms" in r and r["step"] > last - 100]
-    row = next(r for r in json.load(open(recovery_json))["rows"] if r["camera"] == camera)
+    row = next(r for r in json.loads(recovery_json.read_text())["rows"]
+               if r["camera"] == camera)
     return {"run": str(run_dir), "steps": last, "train_s": row["train_s"],
             "fx_gt": logged[-1]["fx_gt"], "x0_gt": logged[-1]["x0_gt"],
             "path_every_300_steps": {r["step"]: {"fx": round(r["fx_ema"], 1),
