@@ -160,6 +160,31 @@ def test_train_mean_baseline():
     np.testing.assert_allclose(per_px, [[4.0, 6.0], [4.0, 4.5]])
 
 
+def test_cli_train_mean_on_synthetic_data_without_training_scans(tmp_path):
+    """``st-evaluate depth --baseline train-mean`` on a synthetic dataset whose training drives
+    have no Velodyne scans (the generator's ``velodyne: test``) takes their dense GT, as the
+    demo does, instead of failing on the first missing scan."""
+    import json
+    from st_monodepth.cli import evaluate
+    from st_monodepth.data import kitti
+    from st_monodepth.data.synthetic import SyntheticConfig, generate
+    from st_monodepth.experiments.scores import train_mean_row
+    root = tmp_path / "data"
+    generate(root, SyntheticConfig(drives=3, frames=6, height=32, width=128, test_drives=1,
+                                   val_drives=1, seed=4, velodyne="test"), log=None)
+    train, test = (root / "splits" / f"{s}_files.txt" for s in ("train", "test"))
+    e = kitti.read_split(train)[0]
+    assert not kitti.velodyne_path(root / "raw", e.date, e.drive, e.frame).is_file()
+    out = tmp_path / "baseline.json"
+    evaluate.main(["depth", "--baseline", "train-mean", "--train-split", str(train),
+                   "--data", str(root / "raw"), "--split", str(test), "--json", str(out)])
+    r = json.loads(out.read_text())
+    assert "dense synthetic GT" in r["gt_source"]
+    expected = train_mean_row(root, kitti.read_split(train), kitti.read_split(test))
+    assert r["abs_rel"] == pytest.approx(expected["abs_rel"])
+    assert r["train_mean_m"] > 0
+
+
 def test_post_process_ramp():
     w = 101                                   # x = i / 100
     disp = np.ones((3, w))
