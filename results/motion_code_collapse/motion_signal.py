@@ -8,10 +8,11 @@
 #   .venv/bin/python results/motion_code_collapse/motion_signal.py {yaw,t_z} DATA_ROOT [FX_SCALE | RUN_DIR]
 # Depth and K: the ground truth (K with fx, fy times FX_SCALE), or the run's own disparity
 # and learned K (its latest checkpoint).
-import sys, json, numpy as np, cv2, tensorflow as tf
+import sys, numpy as np, tensorflow as tf
 from pathlib import Path
-from st_monodepth.data import kitti
-from st_monodepth import evaluation, geometry, losses
+from st_monodepth import geometry, losses
+sys.path.insert(0, str(Path(__file__).parent))
+from training_pairs import strided_pairs
 
 H, W, SCALES = 64, 256, 4
 component, root = sys.argv[1], Path(sys.argv[2])
@@ -19,25 +20,11 @@ arg = sys.argv[3] if len(sys.argv) > 3 else "1.0"
 # (array, index, finite-difference step, offsets) of each component; yaw in rad, t_z in m
 WHICH = {"yaw": ("rotation", 1, 2e-3, np.linspace(-0.04, 0.04, 9)),
          "t_z": ("translation", 2, 2e-2, np.linspace(-0.4, 0.4, 9))}[component]
-meta = json.load(open(root / "meta.json"))["config"]
-to_work = np.array([W / meta["width"], H / meta["height"]] * 2, np.float32)
-K = np.array([meta["fx"], meta["fy"], meta["cx"], meta["cy"]], np.float32) * to_work
-
-targets, sources, depths, rel = [], [], [], []
-for drive in sorted(p.name for p in (root / "gt").iterdir())[:3]:
-    poses = evaluation.relative_poses_from_absolute(kitti.read_poses(root / "gt" / drive / "poses.txt"))
-    images = sorted((root / "raw").glob(f"*/{drive}/image_02/data"))[0]
-    read = lambda f: cv2.resize(kitti.read_image(images / f"{f:010d}.png"), (W, H),
-                                interpolation=cv2.INTER_AREA).astype(np.float32) / 255.
-    for k in range(5, 145, 5):
-        targets.append(read(k)); sources.append(read(k - 1)); rel.append(poses[k - 1])
-        d = cv2.imread(str(root / "gt" / drive / "depth" / f"{k:010d}.png"), -1) / 256.
-        d = cv2.resize(d.astype(np.float32), (W, H), interpolation=cv2.INTER_NEAREST)
-        depths.append(np.where(d > 0, d, 200.0))
-targets, sources, depths, rel = map(np.stack, (targets, sources, depths, rel))
+pairs = strided_pairs(root, H, W)
+targets, sources, depths = pairs["target"], pairs["source"], pairs["depth"]
+axis_angle, translation, K = pairs["axis_angle"], pairs["translation"], pairs["K"]
+meta = {"baseline": pairs["baseline_m"]}
 n = len(targets)
-axis_angle = np.array([cv2.Rodrigues(r[:3, :3])[0][:, 0] for r in rel], np.float32)
-translation = rel[:, :3, 3].astype(np.float32)
 
 disps = None
 if Path(arg).is_dir():
