@@ -20,6 +20,8 @@ CAMERAS = {
     "scene33_seed301": (None, 33, 301, (0.76, 0.80), None),
     "scene33_fx07": (0.7, 33, 303, (0.72, 0.80), None),
     "scene33_fx09": (0.9, 33, 303, (0.72, 0.80), None),
+    "wide_dev": (0.5, 37, 307, (0.72, 0.80), None),      # ../narrow_steps, question 8
+    "wide_dev2": (0.5, 39, 309, (0.72, 0.80), None),
 }
 
 spec = importlib.util.spec_from_file_location("intrinsics_recovery",
