@@ -3,7 +3,7 @@
 # so that z = B fx / d moves with fx as it does in the method (losses.temporal_error_map).
 # What is left after that is how much the loss itself prefers one fx. decision_rule.txt,
 # question 5.
-#   .venv/bin/python results/narrow_steps/fx_profile.py RUN_DIR --profile {A,B,C} --out J
+#   .venv/bin/python results/narrow_steps/fx_profile.py RUN_DIR --profile {A,B,C,D} --out J
 # A: the run's disparity and its learned fy, x0, y0. B: the true disparity (ground-truth depth
 # at the true fx) and the true fy, x0, y0. C: the run's disparity with the true fy, x0, y0.
 # D: as A with fy = fx (square pixels, as every synthetic camera has), moving with the scan.
