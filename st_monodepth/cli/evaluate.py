@@ -32,9 +32,9 @@ def parse_args(argv=None):
     d = sub.add_parser("depth", help="depth metrics against Velodyne GT (Table I)")
     g = _model_args(d, required=False)
     g.add_argument("--predictions", help=".npy of predicted depths [N, H, W] in metres, one per split line")
-    g.add_argument("--baseline", choices=["train-mean"], help="the Train Set Mean baseline (mean training GT "
-                   "depth: Velodyne, or a synthetic dataset's dense GT where its training drives "
-                   "have no scans)")
+    g.add_argument("--baseline", choices=["train-mean"],
+                   help="the Train Set Mean baseline (mean training GT depth: Velodyne, or a "
+                        "synthetic dataset's dense GT where its training drives have no scans)")
     d.add_argument("--train-split", help="training split (for --baseline train-mean)")
     d.add_argument("--data", required=True, help="KITTI raw root")
     d.add_argument("--split", required=True, help="test split file")
@@ -107,9 +107,9 @@ def main(argv=None):
             train = kitti.read_split(args.train_split)
             dataset = Path(args.data).parent
             if (dataset / "meta.json").is_file() and not args.corrected_gt:
-                # A synthetic dataset (RAW_ROOT = DATASET/raw): its generator writes Velodyne
-                # scans for the test drives only by default, and the baseline then takes
-                # the training drives' dense GT, as the demo and the tables do.
+                # A synthetic dataset (RAW_ROOT = DATASET/raw). With the generator's
+                # `velodyne: test` its training drives have no scans; train_mean_row then takes
+                # their dense GT, as the demo and the tables do (and the scans where they exist).
                 from st_monodepth.experiments.scores import train_mean_row
                 r = train_mean_row(dataset, train, entries)
             else:
