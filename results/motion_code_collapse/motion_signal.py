@@ -10,9 +10,9 @@
 # and learned K (its latest checkpoint).
 import sys, numpy as np, tensorflow as tf
 from pathlib import Path
-from st_monodepth import geometry, losses
+from st_monodepth import losses
 sys.path.insert(0, str(Path(__file__).parent))
-from training_pairs import strided_pairs
+from training_pairs import strided_pairs, temporal_loss_per_pair, true_disparities
 
 H, W, SCALES = 64, 256, 4
 component, root = sys.argv[1], Path(sys.argv[2])
@@ -38,25 +38,16 @@ else:
     label = f"ground-truth depth, K {np.round(K, 1).tolist()}"
 
 tgt, src = (losses.image_pyramid(tf.constant(x), SCALES) for x in (targets, sources))
+if disps is None:
+    disps = true_disparities(depths, K, meta["baseline"], SCALES)
+K_pairs = tf.constant(np.tile(K, (n, 1)))
+baselines = np.full(n, meta["baseline"], np.float32)
 
 
 def per_pair_loss(rotation, trans):
     """The temporal term of each pair, summed over the scales (losses.temporal_error_map,
     averaged over each pair's valid pixels)."""
-    total = 0.0
-    baseline = np.full(n, meta["baseline"], np.float32)
-    for s in range(SCALES):
-        h, w = tgt[s].shape[1:3]
-        intr = geometry.scale_intrinsics(tf.constant(np.tile(K, (n, 1))), w / W, h / H)
-        disp = (geometry.depth_to_disparity(
-                    tf.image.resize(depths[..., None], (h, w), method="nearest")[..., 0],
-                    intr[:, 0], baseline, w)
-                if disps is None else disps[s])
-        error, valid = losses.temporal_error_map(tgt[s], src[s], disp, rotation, trans, intr,
-                                                 baseline)
-        v = tf.cast(valid, error.dtype)
-        total += tf.reduce_sum(error * v, [1, 2]) / tf.maximum(tf.reduce_sum(v, [1, 2]), 1.0)
-    return total.numpy()
+    return temporal_loss_per_pair(tgt, src, disps, rotation, trans, K_pairs, baselines).numpy()
 
 
 array, index, eps, offsets = WHICH

@@ -1,13 +1,14 @@
 # The shared part of code_yaw_decoding.py, initial_code_size.py, motion_signal.py and
 # ../narrow_steps/fx_profile.py: (t, t-1) pairs of a synthetic camera's training split, with
-# their ground truth, and the FC groups' input (both frames' codes) for them.
+# their ground truth, the FC groups' input (both frames' codes) for them, and the per-pair
+# temporal loss the last two scan.
 import json
 import cv2
 import numpy as np
 import tensorflow as tf
 from pathlib import Path
 
-from st_monodepth import evaluation
+from st_monodepth import evaluation, geometry, losses
 from st_monodepth.data import kitti
 
 
@@ -62,3 +63,34 @@ def strided_pairs(root: Path, height: int, width: int, drives: int = 3) -> dict:
     out["depth"] = out["depth"].astype(np.float32)
     out["K"], out["baseline_m"] = K, float(meta["baseline"])
     return out
+
+
+def true_disparities(depth, K, baseline_m: float, num_scales: int) -> list:
+    """Per loss scale ``[N, h, w]``: the disparity (fraction of width) that ground-truth
+    ``depth [N, H, W]`` (m) has at focal length ``K[0]`` (pixels of level 0), depth resized
+    by nearest neighbour as the loss pyramid halves the images."""
+    n, H, W = depth.shape
+    out = []
+    for s in range(num_scales):
+        h, w = H >> s, W >> s
+        fx = geometry.scale_intrinsics(tf.constant(np.tile(K, (n, 1))), w / W, h / H)[:, 0]
+        out.append(geometry.depth_to_disparity(
+            tf.image.resize(depth[..., None], (h, w), method="nearest")[..., 0], fx,
+            np.full(n, baseline_m, np.float32), w))
+    return out
+
+
+def temporal_loss_per_pair(tgt, src, disps, rotation, translation, K, baseline):
+    """``[N]``: the temporal term summed over the scales, each averaged over a pair's valid
+    pixels (as the training loss averages it over the batch's). ``tgt``, ``src``: image
+    pyramids, level 0 the working size; ``disps``: per level ``[N, h, w]`` (fraction of
+    width); ``K`` ``[N, 4]`` pixels of level 0; ``baseline`` ``[N]`` (m)."""
+    H, W = tgt[0].shape[1:3]
+    total = 0.0
+    for t, s, d in zip(tgt, src, disps):
+        h, w = t.shape[1:3]
+        intr = geometry.scale_intrinsics(K, w / W, h / H)
+        error, valid = losses.temporal_error_map(t, s, d, rotation, translation, intr, baseline)
+        v = tf.cast(valid, error.dtype)
+        total += tf.reduce_sum(error * v, [1, 2]) / tf.maximum(tf.reduce_sum(v, [1, 2]), 1.0)
+    return total

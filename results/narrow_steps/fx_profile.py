@@ -14,33 +14,17 @@ from pathlib import Path
 import numpy as np
 import tensorflow as tf
 
-from st_monodepth import geometry, losses
+from st_monodepth import losses
 from st_monodepth.rundir import RunDir
 from st_monodepth.training import load_trained_model
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "motion_code_collapse"))
-from training_pairs import strided_pairs
+from training_pairs import strided_pairs, temporal_loss_per_pair, true_disparities
 
 GRID = (0.90, 0.93, 0.95, 0.96, 0.97, 0.98, 0.99, 1.00, 1.01, 1.02, 1.04)
 # Pose parameters are optimised in these units, so one Adam step moves each by a similar
 # share of its per-frame size (yaw ~1e-2 rad, forward ~1 m).
 ROTATION_UNIT_RAD, TRANSLATION_UNIT_M = 0.01, 0.1
-
-
-def temporal_loss_per_pair(tgt, src, disps, rotation, translation, K, baseline):
-    """``[N]``: the temporal term summed over the scales, each averaged over a pair's valid
-    pixels (as the training loss averages it over the batch's). ``tgt``, ``src``: image
-    pyramids, level 0 the working size; ``disps``: per level ``[N, h, w]`` (fraction of
-    width); ``K`` ``[N, 4]`` pixels of level 0."""
-    H, W = tgt[0].shape[1:3]
-    total = 0.0
-    for t, s, d in zip(tgt, src, disps):
-        h, w = t.shape[1:3]
-        intr = geometry.scale_intrinsics(K, w / W, h / H)
-        error, valid = losses.temporal_error_map(t, s, d, rotation, translation, intr, baseline)
-        v = tf.cast(valid, error.dtype)
-        total += tf.reduce_sum(error * v, [1, 2]) / tf.maximum(tf.reduce_sum(v, [1, 2]), 1.0)
-    return total
 
 
 def profile(pairs, disps, K, fx_truth, iterations, lr, square_pixels=False):
@@ -130,11 +114,7 @@ def main():
     truth = np.asarray(info["intrinsics_gt_at_working_resolution"], np.float32)
     scales = cfg.loss.num_scales
     if args.profile == "B":
-        disps = [geometry.depth_to_disparity(
-                     tf.image.resize(pairs["depth"][..., None], (H >> s, W >> s),
-                                     method="nearest")[..., 0],
-                     truth[0] * 2.0 ** -s, pairs["baseline_m"], W >> s)
-                 for s in range(scales)]
+        disps = true_disparities(pairs["depth"], truth, pairs["baseline_m"], scales)
     else:
         disps = [d[..., 0] for d in model.depth(tf.constant(pairs["target"]))]
     K = truth if args.profile in "BC" else np.asarray(learned, np.float32)
