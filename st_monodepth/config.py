@@ -35,6 +35,10 @@ TemporalInvalid = Literal["masked", "unwarped"]
 # How the stride-1 convolutions compute their gradients (st_monodepth.layers, "Gradients as
 # forward convolutions"): "auto" = "forward" without a GPU where TensorFlow's oneDNN ops are off.
 ConvGradients = Literal["auto", "forward", "tensorflow"]
+# How the decoder's transposed convolutions compute (st_monodepth.layers, "Transposed
+# convolutions"): "auto" = TensorFlow's transposed convolution where its oneDNN ops are on,
+# the forward-convolution form elsewhere.
+DeconvFormulation = Literal["auto", "forward", "transpose"]
 # The model's parameter groups (``STMonoDepth.parameter_groups``): the keys of
 # train.lr_multipliers, lr_multiplier_steps, lr_start_steps and group_beta_1. "motion_code"
 # (the combined arch's optional 1x1 conv shared by the three FC groups) and "pose_cnn"
@@ -57,6 +61,7 @@ PRECISIONS: tuple[str, ...] = get_args(Precision)
 ON_NONFINITE: tuple[str, ...] = get_args(OnNonFinite)
 STRATEGIES: tuple[str, ...] = get_args(Strategy)
 CONV_GRADIENTS: tuple[str, ...] = get_args(ConvGradients)
+DECONV_FORMULATIONS: tuple[str, ...] = get_args(DeconvFormulation)
 PARAMETER_GROUPS: tuple[str, ...] = get_args(ParameterGroup)
 # The order of the predicted intrinsics vector [..., 4] everywhere (docs/design.md,
 # conventions): pixels of the image the vector refers to. Here rather than in geometry.py so
@@ -146,6 +151,13 @@ class ModelConfig:
     # machine without a GPU whose TensorFlow oneDNN ops are off (those two kernels run at a
     # third of Conv2D's speed there; docs/architecture.md). Forward values never change.
     conv_gradients: ConvGradients = "auto"
+    # How the decoder's transposed convolutions compute; the outputs are the same to float
+    # rounding. "forward" pays where oneDNN is on and the step is compiled with XLA, which
+    # never runs oneDNN's kernels and computes a stride-2 transposed convolution with a slow
+    # generic loop: the cpu preset's step 1.09-1.20x faster in float32 on a bf16-native AMD
+    # EPYC (results/xla_deconv). "auto" stays the transposed form there: the demo's seeds
+    # 0-2 had fx and x0 within 3 % on one seed of three with "forward", two before.
+    deconv_formulation: DeconvFormulation = "auto"
     pose_cnn_widths: tuple[int, ...] = (16, 32, 64, 128, 256, 256, 256)   # "separate" only
     pose_cnn_kernels: tuple[int, ...] = (7, 5, 3, 3, 3, 3, 3)
     rotation_scale: float = 0.01      # radians per unit of the rotation FC output

@@ -45,7 +45,9 @@ Where oneDNN is on, its transposed convolution is fast and the forward form meas
 AVX-512 Xeon), so the default ``formulation="auto"`` runs TensorFlow's transposed convolution
 there (``"transpose"``) and the forward form elsewhere. The choice is made when the graph is
 traced: a SavedModel, LiteRT or ONNX export carries the formulation of the process that
-exported it.
+exported it. ``model.deconv_formulation`` sets it for a whole model (:func:`set_deconv_formulation`).
+Under XLA, which never runs oneDNN's kernels, the forward form is the faster one on every CPU
+measured (``results/xla_deconv``).
 
 Convolutions on small maps
 --------------------------
@@ -111,11 +113,9 @@ import keras
 import numpy as np
 import tensorflow as tf
 
-from .config import CONV_GRADIENTS
+from .config import CONV_GRADIENTS, DECONV_FORMULATIONS
 from .runtime import onednn_enabled
 
-# How Deconv2D computes (module docstring): "auto" picks one of the other two by onednn_enabled().
-DECONV_FORMULATIONS = ("auto", "forward", "transpose")
 # Output maps of at most this many pixels per image are convolved as one matmul (docstring).
 MATMUL_MAX_PIXELS = 16
 # Stride-1 convolutions with at most COLUMN_GROUP_MAX_FILTERS outputs and
@@ -396,6 +396,17 @@ def set_conv_gradients(model: keras.Layer, gradients: str) -> None:
     for layer in model._flatten_layers():
         if isinstance(layer, (SmallMapConv2D, Deconv2D)):
             layer.gradients = gradients
+
+
+def set_deconv_formulation(model: keras.Layer, formulation: str) -> None:
+    """Every ``Deconv2D`` of ``model`` computes as ``formulation`` says
+    (``model.deconv_formulation``; module docstring). Takes effect in graphs traced afterwards."""
+    if formulation not in DECONV_FORMULATIONS:
+        raise ValueError(f"model.deconv_formulation must be one of {list(DECONV_FORMULATIONS)}, "
+                         f"got {formulation!r}")
+    for layer in model._flatten_layers():
+        if isinstance(layer, Deconv2D):
+            layer.formulation = formulation
 
 
 def _reject_unsupported(layer, problems: list[str]) -> None:

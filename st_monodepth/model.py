@@ -49,7 +49,7 @@ from .accounting import (LayerSpec, architecture_plan, count_parameters, flops_b
                          forward_gflops, motion_feature_width, profiled_flops)
 from .config import PARAMETER_GROUPS, ModelConfig, scaled_widths
 from .geometry import rotation_matrix as _rotation_matrix
-from .layers import GradientScale, SmallMapConv2D, set_conv_gradients
+from .layers import GradientScale, SmallMapConv2D, set_conv_gradients, set_deconv_formulation
 from .networks.common import (ARCHS, MOTION_FEATURES, Seeds, he, softplus_inverse, validate,
                               validate_motion)
 from .networks.depth import DepthDecoder, DepthEncoder, wire_depth_net as _wire_depth_net
@@ -154,6 +154,7 @@ class STMonoDepth(keras.Model):
                 self.pair_features = keras.layers.Concatenate(name="motion_features")
 
         set_conv_gradients(self, cfg.conv_gradients)
+        set_deconv_formulation(self, cfg.deconv_formulation)
         self.depth_net = self.wire_depth_net()
         self.motion_net = self.wire_motion_net(*self._motion_size())
         self.frame_net = self.heads_net = None

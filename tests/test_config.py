@@ -1,8 +1,8 @@
 import pytest
 import yaml
 
-from st_monodepth.config import (ARCHS, CONV_GRADIENTS, FC_ACTIVATIONS, GROUP_PARENTS,
-                                 INTRINSICS_HEADS, INTRINSICS_MODES, LR_SCHEDULES,
+from st_monodepth.config import (ARCHS, CONV_GRADIENTS, DECONV_FORMULATIONS, FC_ACTIVATIONS,
+                                 GROUP_PARENTS, INTRINSICS_HEADS, INTRINSICS_MODES, LR_SCHEDULES,
                                  MOTION_FEATURES, MOTION_PAIRS, ON_NONFINITE, PRECISIONS,
                                  STRATEGIES, Config, ConfigError, group_setting, resolve_preset)
 
@@ -67,6 +67,7 @@ def test_unknown_section_in_yaml(tmp_path):
     ("train.lr_schedule", LR_SCHEDULES), ("train.precision", PRECISIONS),
     ("train.on_nonfinite", ON_NONFINITE), ("train.strategy", STRATEGIES),
     ("model.conv_gradients", CONV_GRADIENTS),
+    ("model.deconv_formulation", DECONV_FORMULATIONS),
 ])
 def test_closed_choices_are_checked_when_set(key, allowed):
     for value in allowed:
