@@ -45,9 +45,9 @@ Where oneDNN is on, its transposed convolution is fast and the forward form meas
 AVX-512 Xeon), so the default ``formulation="auto"`` runs TensorFlow's transposed convolution
 there (``"transpose"``) and the forward form elsewhere. The choice is made when the graph is
 traced: a SavedModel, LiteRT or ONNX export carries the formulation of the process that
-exported it. ``model.deconv_formulation`` sets it for a whole model (:func:`set_deconv_formulation`).
-Under XLA, which never runs oneDNN's kernels, the forward form is the faster one on every CPU
-measured (``results/xla_deconv``).
+exported it. ``model.deconv_formulation`` sets it for a whole model
+(:func:`set_deconv_formulation`). Under XLA, which never runs oneDNN's kernels, the forward form
+is the faster one on every CPU measured (``results/xla_deconv``).
 
 Convolutions on small maps
 --------------------------

@@ -622,13 +622,14 @@ def test_deconv_formulation_reaches_every_decoder_layer_and_keeps_the_output(mod
     from st_monodepth.layers import Deconv2D
     x = _frames(2, 1)[:, 0]
     reference = models["combined"].depth(x)[0]
-    for formulation, op in (("forward", "Conv2D"), ("transpose", "Conv2DBackpropInput")):
+    for formulation in ("forward", "transpose"):
         m = build_model(small("combined", deconv_formulation=formulation), H, W, seed=0)
         deconvs = [layer for layer in m._flatten_layers() if isinstance(layer, Deconv2D)]
         assert deconvs and {layer.formulation for layer in deconvs} == {formulation}
         graph = tf.function(lambda t: m.depth(t)).get_concrete_function(
             tf.TensorSpec(x.shape, tf.float32)).graph
-        assert op in {o.type for o in graph.get_operations()}
+        transposed = "Conv2DBackpropInput" in {o.type for o in graph.get_operations()}
+        assert transposed is (formulation == "transpose")
         np.testing.assert_allclose(m.depth(x)[0].numpy(), reference.numpy(), atol=1e-5)
     with pytest.raises(ValueError, match=r"model.deconv_formulation must be one of \['auto', "
                                          r"'forward', 'transpose'\], got 'fast'"):

@@ -19,7 +19,7 @@ from st_monodepth.bench.steps import _model_precision, _train_setup, measure_cei
 from st_monodepth.bench.suite import machine_info
 from st_monodepth.bench.timing import interleaved_times_ms
 from st_monodepth.config import Config
-from st_monodepth.layers import Deconv2D, set_conv_gradients
+from st_monodepth.layers import set_conv_gradients, set_deconv_formulation
 
 VARIANTS = {"transpose": ("transpose", "tensorflow"),
             "forward": ("forward", "tensorflow"),
@@ -30,9 +30,7 @@ def build(precision: str, formulation: str, gradients: str):
     cfg = Config.load("cpu").override([f"train.precision={precision}"])
     with _model_precision(cfg):
         model, step, batch = _train_setup(cfg)
-        for layer in model._flatten_layers():
-            if isinstance(layer, Deconv2D):
-                layer.formulation = formulation
+        set_deconv_formulation(model, formulation)
         set_conv_gradients(model, gradients)
         loss = float(step(batch, 1.0)[0]["loss"])        # traces under this precision
     return (lambda: float(step(batch, 1.0)[0]["loss"])), loss
