@@ -386,27 +386,30 @@ def _gradient_problems(gradients) -> list[str]:
             else [f"gradients={gradients!r} (one of {list(CONV_GRADIENTS)})"])
 
 
+def _set_on_layers(model: keras.Layer, key: str, allowed: tuple[str, ...], value: str,
+                   kinds: tuple[type, ...], attribute: str) -> None:
+    """``attribute = value`` on every layer of ``model`` of one of ``kinds``, once ``value``
+    is one of ``allowed`` (the config key ``key`` names it in the error)."""
+    if value not in allowed:
+        raise ValueError(f"{key} must be one of {list(allowed)}, got {value!r}")
+    for layer in model._flatten_layers():
+        if isinstance(layer, kinds):
+            setattr(layer, attribute, value)
+
+
 def set_conv_gradients(model: keras.Layer, gradients: str) -> None:
     """Every ``SmallMapConv2D`` and ``Deconv2D`` of ``model`` computes its stride-1
     gradients as ``gradients`` says (``model.conv_gradients``; module docstring). Takes
     effect in graphs traced afterwards."""
-    if gradients not in CONV_GRADIENTS:
-        raise ValueError(f"model.conv_gradients must be one of {list(CONV_GRADIENTS)}, got "
-                         f"{gradients!r}")
-    for layer in model._flatten_layers():
-        if isinstance(layer, (SmallMapConv2D, Deconv2D)):
-            layer.gradients = gradients
+    _set_on_layers(model, "model.conv_gradients", CONV_GRADIENTS, gradients,
+                   (SmallMapConv2D, Deconv2D), "gradients")
 
 
 def set_deconv_formulation(model: keras.Layer, formulation: str) -> None:
     """Every ``Deconv2D`` of ``model`` computes as ``formulation`` says
     (``model.deconv_formulation``; module docstring). Takes effect in graphs traced afterwards."""
-    if formulation not in DECONV_FORMULATIONS:
-        raise ValueError(f"model.deconv_formulation must be one of {list(DECONV_FORMULATIONS)}, "
-                         f"got {formulation!r}")
-    for layer in model._flatten_layers():
-        if isinstance(layer, Deconv2D):
-            layer.formulation = formulation
+    _set_on_layers(model, "model.deconv_formulation", DECONV_FORMULATIONS, formulation,
+                   (Deconv2D,), "formulation")
 
 
 def _reject_unsupported(layer, problems: list[str]) -> None:
