@@ -115,3 +115,34 @@ def test_precision_selection():
     with pytest.raises(ValueError, match="unknown precision"):
         train_variants(False, ())
     assert bench_cli.parse_args(["--precisions", "float32"]).precisions == "float32"
+
+
+def test_ab_runs_builds_every_variant_once_and_times_them_alternately(tmp_path):
+    order, built = [], []
+
+    def builder(name, loss):
+        def build():
+            built.append(name)
+            return (lambda: order.append(name)), loss
+        return build
+
+    path = tmp_path / "ab.json"
+    report = bench.run_ab({"a": builder("a", 1.5), "b": builder("b", 2.5)}, repeats=3,
+                          json_path=str(path), ceiling={"ceiling_gflops_fp32": 1.0},
+                          extra={"variants": ["a", "b"]})
+    assert built == ["a", "b"]
+    assert order == ["a", "a", "b", "b"] + ["a", "b"] * 3      # two warm-ups each, then turns
+    assert report["first_loss"] == {"a": 1.5, "b": 2.5}
+    assert set(report["step_ms"]) == set(report["step_ms_min"]) == {"a", "b"}
+    assert report["variants"] == ["a", "b"] and report["repeats"] == 3
+    assert json.loads(path.read_text()) == report
+
+
+def test_train_step_call_prepares_the_model_then_traces_one_step():
+    seen = []
+    call, first = bench.ab.train_step_call(tiny_cfg("train.jit_compile=false"),
+                                           prepare=lambda model: seen.append(model.name))
+    assert len(seen) == 1
+    second = call()
+    assert isinstance(first, float) and isinstance(second, float)
+    assert second != first          # the first step updated the weights
