@@ -36,8 +36,8 @@ TemporalInvalid = Literal["masked", "unwarped"]
 # forward convolutions"): "auto" = "forward" without a GPU where TensorFlow's oneDNN ops are off.
 ConvGradients = Literal["auto", "forward", "tensorflow"]
 # How the decoder's transposed convolutions compute (st_monodepth.layers, "Transposed
-# convolutions"): "auto" = TensorFlow's transposed convolution where its oneDNN ops are on,
-# the forward-convolution form elsewhere.
+# convolutions"): "auto" = TensorFlow's transposed convolution in graphs that run its oneDNN
+# kernels (oneDNN ops on, not compiled by XLA), the forward-convolution form elsewhere.
 DeconvFormulation = Literal["auto", "forward", "transpose"]
 # The model's parameter groups (``STMonoDepth.parameter_groups``): the keys of
 # train.lr_multipliers, lr_multiplier_steps, lr_start_steps and group_beta_1. "motion_code"

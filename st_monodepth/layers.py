@@ -43,11 +43,14 @@ README "Performance"). In training both directions run anyway (a convolution's i
 is a ``Conv2DBackpropInput``, a transposed one's a ``Conv2D``), so mainly inference gains.
 Where oneDNN is on, its transposed convolution is fast and the forward form measured slower (an
 AVX-512 Xeon), so the default ``formulation="auto"`` runs TensorFlow's transposed convolution
-there (``"transpose"``) and the forward form elsewhere. The choice is made when the graph is
-traced: a SavedModel, LiteRT or ONNX export carries the formulation of the process that
-exported it. ``model.deconv_formulation`` sets it for a whole model
-(:func:`set_deconv_formulation`). Under XLA, which never runs oneDNN's kernels, the forward form
-is the faster one on every CPU measured (``results/xla_deconv``).
+in graphs that run oneDNN's kernels (``"transpose"``) and the forward form elsewhere. A graph
+that XLA compiles (the cpu preset's training step) never runs them (``runs_onednn_kernels``):
+XLA's CPU backend lowers a stride-2 transposed convolution to an input-dilated convolution,
+which it computes with a slow generic loop. With the transposed form, the cpu preset's step
+took 1.09-1.20x as long in float32 and 1.13x in bf16 (a bf16-native AMD EPYC with oneDNN on,
+``results/xla_deconv``). The choice is made when the graph is traced: a SavedModel, LiteRT or
+ONNX export carries the formulation of the process that exported it. ``model.deconv_formulation``
+sets it for a whole model (:func:`set_deconv_formulation`).
 
 Convolutions on small maps
 --------------------------
@@ -114,7 +117,7 @@ import numpy as np
 import tensorflow as tf
 
 from .config import CONV_GRADIENTS, DECONV_FORMULATIONS
-from .runtime import onednn_enabled
+from .runtime import onednn_enabled, xla_compiling
 
 # Output maps of at most this many pixels per image are convolved as one matmul (docstring).
 MATMUL_MAX_PIXELS = 16
@@ -371,6 +374,12 @@ class MaskedUnpool(keras.layers.Layer):
         return tf.where(mask, up, tf.zeros([], values.dtype))
 
 
+def runs_onednn_kernels() -> bool:
+    """Whether the graph being traced now runs TensorFlow's oneDNN kernels: oneDNN's ops are on
+    in this process and XLA is not compiling the graph (XLA has convolutions of its own)."""
+    return onednn_enabled() and not xla_compiling()
+
+
 def uses_forward_gradients(gradients: str) -> bool:
     """Whether a layer with ``gradients`` (one of ``CONV_GRADIENTS``) traces its stride-1
     convolutions with :func:`conv2d_forward_gradients` now. "auto": on a CPU-only machine
@@ -511,7 +520,7 @@ class Deconv2D(keras.layers.Conv2DTranspose):
     def uses_forward_convs(self) -> bool:
         """What ``call`` traces now: forward convolutions (True) or TensorFlow's transposed one."""
         if self.formulation == "auto":
-            return not onednn_enabled()
+            return not runs_onednn_kernels()
         return self.formulation == "forward"
 
     def call(self, inputs):

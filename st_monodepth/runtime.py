@@ -54,6 +54,19 @@ def onednn_enabled() -> bool:
         return False
 
 
+def xla_compiling() -> bool:
+    """Whether the graph being traced now will be compiled by XLA: the body of a
+    ``tf.function(jit_compile=True)`` or of a function nested in one. False outside any trace,
+    and when this TensorFlow does not say (the check is TensorFlow's own, not a public API;
+    ``tests/test_runtime.py`` fails if it stops answering)."""
+    try:
+        from tensorflow.python.framework import ops
+        from tensorflow.python.ops import control_flow_util
+        return bool(control_flow_util.GraphOrParentsInXlaContext(ops.get_default_graph()))
+    except (ImportError, AttributeError):
+        return False
+
+
 def native_bf16(flags: set[str] | None = None) -> tuple[bool, str]:
     """``(supported, reason)``: does this machine compute bfloat16 natively?"""
     for gpu in tf.config.list_physical_devices("GPU"):

@@ -326,6 +326,21 @@ def test_deconv2d_auto_runs_the_transposed_op_only_where_onednn_is_on(monkeypatc
     assert "Conv2DBackpropInput" not in _op_types(Deconv2D(4, 3, formulation="forward"))
 
 
+@pytest.mark.parametrize("strides", [1, 2])
+def test_deconv2d_auto_runs_forward_convolutions_where_xla_compiles_even_with_onednn(
+        monkeypatch, strides):
+    """XLA never runs oneDNN's kernels, and its CPU backend computes a stride-2 transposed
+    convolution (an input-dilated one) with a naive loop."""
+    import st_monodepth.layers as layers_module
+    monkeypatch.setattr(layers_module, "onednn_enabled", lambda: True)
+    layer = Deconv2D(4, 3, strides=strides)
+    fn = tf.function(lambda x: layer(x), jit_compile=True)
+    graph = fn.get_concrete_function(tf.TensorSpec([1, 4, 6, 3], tf.float32)).graph
+    ops = {op.type for op in graph.get_operations()}
+    assert "Conv2D" in ops and "Conv2DBackpropInput" not in ops
+    assert "Conv2DBackpropInput" in _op_types(layer)      # the same layer outside XLA
+
+
 # --------------------------------------------------------------------------------------------
 # SmallMapConv2D and conv2d_small
 # --------------------------------------------------------------------------------------------

@@ -67,3 +67,21 @@ def test_onednn_enabled_follows_tensorflows_switch(setting, expected):
                           "onednn_enabled; print(onednn_enabled())"],
                          env=env, capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip().splitlines()[-1] == expected
+
+
+def test_xla_compiling_is_true_only_while_tracing_a_jit_compiled_function():
+    seen = {}
+
+    def probe(key):
+        def fn(x):
+            seen[key] = runtime.xla_compiling()
+            return x
+        return fn
+
+    tf.function(probe("xla"), jit_compile=True)(tf.constant(1.0))
+    tf.function(probe("graph"), jit_compile=False)(tf.constant(1.0))
+    # A plain tf.function called from an XLA-compiled one is compiled with it.
+    inner = tf.function(probe("nested"))
+    tf.function(lambda x: inner(x), jit_compile=True)(tf.constant(1.0))
+    assert seen == {"xla": True, "graph": False, "nested": True}
+    assert runtime.xla_compiling() is False          # eager
