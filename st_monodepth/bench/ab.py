@@ -3,6 +3,8 @@ calls alternately (:func:`.timing.interleaved_times_ms`), so that a burst of loa
 machine slows all of them alike. What the results/*/ab_*.py scripts share."""
 from __future__ import annotations
 
+import argparse
+import functools
 import json
 import statistics
 import time
@@ -57,8 +59,6 @@ def precision_ab_main(argv, doc: str, variants: dict, build: Callable) -> int:
     """The command line of an A/B script over precisions x ``variants``: ``--json PATH``,
     ``--repeats N`` (40) and ``--precisions`` (float32,mixed_bfloat16); ``build(precision,
     variant)`` returns ``(call, first_loss)`` for one of ``variants``' values."""
-    import argparse
-    import functools
     p = argparse.ArgumentParser(description=doc.splitlines()[0])
     p.add_argument("--json", required=True)
     p.add_argument("--repeats", type=int, default=40)
