@@ -152,11 +152,11 @@ class ModelConfig:
     # third of Conv2D's speed there; docs/architecture.md). Forward values never change.
     conv_gradients: ConvGradients = "auto"
     # How the decoder's transposed convolutions compute; the outputs are the same to float
-    # rounding. "forward" pays where oneDNN is on and the step is compiled with XLA, which
-    # never runs oneDNN's kernels and computes a stride-2 transposed convolution with a slow
-    # generic loop: the cpu preset's step 1.09-1.20x faster in float32 on a bf16-native AMD
-    # EPYC (results/xla_deconv). "auto" stays the transposed form there: the demo's seeds
-    # 0-2 had fx and x0 within 3 % on one seed of three with "forward", two before.
+    # rounding. "auto" takes the forward form in graphs XLA compiles, which never run oneDNN's
+    # kernels and compute a stride-2 transposed convolution with a slow generic loop (the cpu
+    # preset's step 1.09-1.20x faster in float32 on a bf16-native AMD EPYC; the demo over
+    # eight seeds per form decided it, results/xla_deconv), and TensorFlow's transposed
+    # convolution in graphs that run oneDNN's kernels. "forward" / "transpose" force one.
     deconv_formulation: DeconvFormulation = "auto"
     pose_cnn_widths: tuple[int, ...] = (16, 32, 64, 128, 256, 256, 256)   # "separate" only
     pose_cnn_kernels: tuple[int, ...] = (7, 5, 3, 3, 3, 3, 3)
