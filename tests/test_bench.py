@@ -74,6 +74,48 @@ def test_summary_ratios_from_measured_rows():
     assert "depth 250.0 ms (0.20 of the fp32 ceiling)" in text
 
 
+def test_time_in_turn_calls_each_runner_and_the_conv_once_per_round():
+    calls = []
+    runners = [lambda: calls.append("a"), lambda: calls.append("b")]
+    conv = (lambda: calls.append("conv"), 2.0)          # 2 GFLOP a call
+    times, conv_gflops = bench.time_in_turn(runners, repeats=3, warmup=1, conv=conv)
+    assert calls[3:] == ["a", "b", "conv"] * 3           # after one warm-up call of each
+    assert [len(t) for t in times] == [3, 3] and len(conv_gflops) == 3
+    assert all(g > 0 for g in conv_gflops)
+    times, conv_gflops = bench.time_in_turn(runners, repeats=2, warmup=0)
+    assert [len(t) for t in times] == [2, 2] and conv_gflops == []
+
+
+def test_summary_pairs_each_round_with_the_ceiling_conv_of_that_round():
+    # Round 2 ran on a machine twice as slow: the step and the conv alike.
+    rows = [{"size": "s", "arch": "combined", "precision": "float32", "step_s": 1.5,
+             "step_s_rounds": [1.0, 2.0, 1.0], "samples_per_s": 4.0, "step_gflops": 10.0}]
+    report = {"ceiling": {"ceiling_gflops_fp32": 90.0, "ceiling_gflops_bf16": 1.0},
+              "train": rows, "ceiling_conv_in_turn": {"train_s": [100.0, 50.0, 100.0],
+                                                      "inference": [80.0, 80.0]},
+              "infer_ms": {"float32": {"depth_ms": 100.0, "depth_ms_rounds": [100.0, 200.0],
+                                       "motion_ms": 1.0, "depth_gflops": 4.0,
+                                       "height": 8, "width": 16}}}
+    s = bench.summarise(report)
+    # The best the conv ran in the whole run beats the start's 90.
+    assert s["ceiling_gflops_fp32"] == 100.0 and s["ceiling_gflops_fp32_at_start"] == 90.0
+    assert s["achieved_fraction_fp32"]["combined/float32/s"] == pytest.approx(0.1 / 1.5)
+    assert s["paired_fraction_fp32"]["combined/float32/s"] == pytest.approx(0.1)
+    assert s["ceiling_conv_in_turn"]["train_s"] == {"median_gflops": 100.0, "best_gflops": 100.0,
+                                                    "worst_gflops": 50.0, "rounds": 3}
+    assert s["infer_paired_fraction_fp32"] == pytest.approx(0.375)  # 40 and 20 of 80: median 30
+    # Rows timed alone (no rounds, or no conv in turn) get no paired figure.
+    del rows[0]["step_s_rounds"]
+    assert bench.summarise(report)["paired_fraction_fp32"] == {}
+    text = bench.format_table({**report, "summary": bench.summarise(report),
+                               "machine": {"cpu_count": 2, "tensorflow": "x", "date": "d"},
+                               "peak_rss_mb": 1.0, "seconds": 1.0})
+    assert "ceiling: fp32 100 GFLOP/s (90 at the start)" in text
+    assert ("ceiling conv timed in turn with train s: median 100 GFLOP/s, 50-100 over 3 rounds"
+            in text)
+    assert "(0.40 of the fp32 ceiling, paired 0.38)" in text
+
+
 @pytest.mark.slow
 def test_tiny_run_writes_the_documented_keys(tmp_path):
     # The whole bench at toy sizes (about two minutes here: eleven traced train steps).
@@ -83,8 +125,12 @@ def test_tiny_run_writes_the_documented_keys(tmp_path):
     s = report["summary"]
     for key in ("ceiling_gflops_fp32", "train_step_s", "achieved_fraction_fp32",
                 "combined_over_separate_speed", "bf16_over_fp32_speed",
-                "pipeline_over_train_demand", "infer_ms"):
+                "pipeline_over_train_demand", "infer_ms", "paired_fraction_fp32",
+                "ceiling_conv_in_turn", "infer_paired_fraction_fp32"):
         assert key in s, key
+    # Every variant was timed in turn with the ceiling's convolution.
+    assert set(s["paired_fraction_fp32"]) == set(s["train_step_s"])
+    assert set(s["ceiling_conv_in_turn"]) == {"train_tiny", "inference"}
     assert set(s["train_step_s"]) == {f"{a}/{p}/tiny" for a in ARCHS for p in bench.PRECISIONS}
     assert set(report["infer_ms"]) == set(bench.PRECISIONS)
     assert report["infer_ms"]["float32"]["depth_ms"] > 0

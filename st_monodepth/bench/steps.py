@@ -6,7 +6,7 @@ import statistics
 import time
 from pathlib import Path
 
-from .timing import timed
+from .timing import interleaved_times_ms, timed
 
 # A KITTI-like camera for the random frames and untrained exports (fractions of W and H;
 # timing does not depend on them) and KITTI's stereo baseline, metres.
@@ -23,11 +23,26 @@ def fake_intrinsics(height: int, width: int) -> list[float]:
 # --------------------------------------------------------------------------------------------
 # Ceiling
 # --------------------------------------------------------------------------------------------
+def ceiling_conv(conv_hw: tuple[int, int] = (128, 256), conv_channels: int = 128,
+                 dtype: str = "float32"):
+    """The ceiling's convolution: a batch-4 3x3 conv, ``C -> C`` channels, same padding, on
+    random data. Returns ``(call, gflop)``: ``call()`` runs it once and waits for the result.
+    Timed between other workloads (:func:`time_in_turn`), it says how fast the machine was
+    in the same minute."""
+    import tensorflow as tf
+    (h, w), c = conv_hw, conv_channels
+    x = tf.cast(tf.random.normal([4, h, w, c]), dtype)
+    k = tf.cast(tf.random.normal([3, 3, c, c]) * 0.05, dtype)
+    conv = tf.function(lambda x, k: tf.reduce_sum(tf.cast(
+        tf.nn.conv2d(x, k, 1, "SAME"), tf.float32)))
+    return (lambda: conv(x, k).numpy()), 2 * 4 * h * w * c * c * 9 / 1e9
+
+
 def measure_ceiling(matmul_n: int = 4096, conv_hw: tuple[int, int] = (128, 256),
                     conv_channels: int = 128, repeats: int = 5, probe_s: float = 0.25,
                     matmul_start: int = 512) -> dict:
-    """GFLOP/s of ``[n,n] x [n,n]`` and of a batch-4 3x3 conv (``C -> C`` channels, same
-    padding) in float32 and bfloat16; the best repeat counts (the ceiling, not the mean).
+    """GFLOP/s of ``[n,n] x [n,n]`` and of :func:`ceiling_conv` in float32 and bfloat16; the
+    best repeat counts (the ceiling, not the mean).
 
     The matmul grows from ``matmul_start`` to ``matmul_n`` only while one call stays under
     ``probe_s`` seconds (``matmul_n_<dtype>`` says where it stopped): TF's emulated bf16 matmul
@@ -35,8 +50,6 @@ def measure_ceiling(matmul_n: int = 4096, conv_hw: tuple[int, int] = (128, 256),
     """
     import tensorflow as tf
     out = {}
-    h, w = conv_hw
-    c = conv_channels
     mm = tf.function(lambda x: tf.reduce_sum(tf.cast(tf.matmul(x, x), tf.float32)),
                      reduce_retracing=True)
     for dtype, tag in ((tf.float32, "fp32"), (tf.bfloat16, "bf16")):
@@ -50,15 +63,24 @@ def measure_ceiling(matmul_n: int = 4096, conv_hw: tuple[int, int] = (128, 256),
         t = min(timed(lambda: mm(a).numpy(), repeats, warmup=0) + [probe])
         out[f"matmul_n_{tag}"] = n
         out[f"matmul_gflops_{tag}"] = 2 * n ** 3 / t / 1e9
-        x = tf.cast(tf.random.normal([4, h, w, c]), dtype)
-        k = tf.cast(tf.random.normal([3, 3, c, c]) * 0.05, dtype)
-        conv = tf.function(lambda x, k: tf.reduce_sum(tf.cast(
-            tf.nn.conv2d(x, k, 1, "SAME"), tf.float32)))
-        t = min(timed(lambda: conv(x, k).numpy(), repeats))
-        out[f"conv_gflops_{tag}"] = 2 * 4 * h * w * c * c * 9 / t / 1e9
+        conv, gflop = ceiling_conv(conv_hw, conv_channels, dtype.name)
+        out[f"conv_gflops_{tag}"] = gflop / min(timed(conv, repeats))
     out["ceiling_gflops_fp32"] = max(out["matmul_gflops_fp32"], out["conv_gflops_fp32"])
     out["ceiling_gflops_bf16"] = max(out["matmul_gflops_bf16"], out["conv_gflops_bf16"])
     return out
+
+
+def time_in_turn(runners: list, repeats: int, warmup: int, conv=None) -> tuple[list, list]:
+    """Seconds of each call of every runner, the runners called in turn in every round
+    (:func:`timing.interleaved_times_ms`), and with ``conv`` (a :func:`ceiling_conv` pair)
+    that convolution's GFLOP/s in the same rounds (else ``[]``): a load burst then slows all of
+    them alike, so their ratios, and each one's speed against the ceiling, stay comparable."""
+    named = {i: fn for i, fn in enumerate(runners)}
+    if conv is not None:
+        named["conv"] = conv[0]
+    times = interleaved_times_ms(named, repeats, warmup)
+    conv_gflops = [conv[1] / (t / 1e3) for t in times.pop("conv")] if conv is not None else []
+    return [[t / 1e3 for t in times[i]] for i in range(len(runners))], conv_gflops
 
 
 # --------------------------------------------------------------------------------------------
@@ -124,36 +146,62 @@ def _train_setup(cfg):
     return model, step, random_batch(cfg)
 
 
-def bench_train_step(cfg, steps: int, warmup: int = 2, count_flops: bool = True,
-                     trace_dir: str | None = None) -> dict:
-    """Seconds per full training step of ``cfg`` (its arch, precision, size and batch)."""
+def bench_train_steps(cfgs: list, steps: int, warmup: int = 2, count_flops=True,
+                      trace_dir: str | None = None, trace_index: int | None = None,
+                      conv=None) -> tuple[list[dict], list[float]]:
+    """Seconds per full training step of each of ``cfgs`` (its arch, precision, size and
+    batch): every step is built and traced first, then all are timed in turn
+    (:func:`time_in_turn`, with the ceiling's ``conv`` when given), so that their ratios
+    compare like with like. Returns ``(rows, conv_gflops)``; each row has ``step_s`` (median),
+    ``step_s_min``, ``step_s_rounds`` and, where ``count_flops`` (one bool, or one per
+    config) is true, ``step_gflops``. With ``trace_dir``, 3 more steps of
+    ``cfgs[trace_index]`` are traced with the TF profiler."""
     import tensorflow as tf
     from ..layers import uses_forward_gradients
-    with _model_precision(cfg):
-        model, step, batch = _train_setup(cfg)
-        t0 = time.perf_counter()
-        terms, _, finite = step(batch, 1.0)
-        first_s = time.perf_counter() - t0
-        times = timed(lambda: float(step(batch, 1.0)[0]["loss"].numpy()), steps, warmup)
-        if trace_dir:
-            tf.profiler.experimental.start(trace_dir)
-            for _ in range(3):
+    flags = count_flops if isinstance(count_flops, (list, tuple)) else [count_flops] * len(cfgs)
+    rows, calls = [], []
+    for cfg in cfgs:
+        with _model_precision(cfg):
+            model, step, batch = _train_setup(cfg)
+            t0 = time.perf_counter()
+            terms, _, finite = step(batch, 1.0)
+            first_s = time.perf_counter() - t0
+
+        def call(cfg=cfg, step=step, batch=batch):
+            # Under its own policy, in case anything is traced again.
+            with _model_precision(cfg):
                 float(step(batch, 1.0)[0]["loss"].numpy())
-            tf.profiler.experimental.stop()
-        result = {"arch": cfg.model.arch, "precision": cfg.train.precision,
-                  "height": cfg.data.height, "width": cfg.data.width,
-                  "batch": cfg.train.batch_size, "steps_timed": steps,
-                  "step_s": statistics.median(times), "step_s_min": min(times),
-                  "first_step_s": first_s, "finite": bool(finite.numpy()),
-                  "loss": float(terms["loss"].numpy()),
-                  "parameters": int(sum(int(tf.size(v)) for v in model.trainable_variables)),
-                  # How its stride-1 convolutions computed their gradients (layers.py).
-                  "conv_gradients": ("forward" if uses_forward_gradients(cfg.model.conv_gradients)
-                                     else "tensorflow")}
-        result["samples_per_s"] = cfg.train.batch_size / result["step_s"]
-        if count_flops:
-            result["step_gflops"] = counted_step_gflops(cfg)
-        return result
+        calls.append(call)
+        rows.append({"arch": cfg.model.arch, "precision": cfg.train.precision,
+                     "height": cfg.data.height, "width": cfg.data.width,
+                     "batch": cfg.train.batch_size, "steps_timed": steps,
+                     "first_step_s": first_s, "finite": bool(finite.numpy()),
+                     "loss": float(terms["loss"].numpy()),
+                     "parameters": int(sum(int(tf.size(v)) for v in model.trainable_variables)),
+                     # How its stride-1 convolutions computed their gradients (layers.py).
+                     "conv_gradients": ("forward"
+                                        if uses_forward_gradients(cfg.model.conv_gradients)
+                                        else "tensorflow")})
+    times, conv_gflops = time_in_turn(calls, steps, warmup, conv)
+    for row, t, cfg, flops in zip(rows, times, cfgs, flags):
+        row.update({"step_s": statistics.median(t), "step_s_min": min(t), "step_s_rounds": t,
+                    "samples_per_s": cfg.train.batch_size / statistics.median(t)})
+        if flops:
+            row["step_gflops"] = counted_step_gflops(cfg)
+    if trace_dir and trace_index is not None:
+        tf.profiler.experimental.start(trace_dir)
+        for _ in range(3):
+            calls[trace_index]()
+        tf.profiler.experimental.stop()
+    return rows, conv_gflops
+
+
+def bench_train_step(cfg, steps: int, warmup: int = 2, count_flops: bool = True,
+                     trace_dir: str | None = None) -> dict:
+    """Seconds per full training step of ``cfg`` alone (:func:`bench_train_steps`' row)."""
+    rows, _ = bench_train_steps([cfg], steps, warmup, count_flops, trace_dir,
+                                trace_index=0 if trace_dir else None)
+    return rows[0]
 
 
 def counted_step_gflops(cfg) -> float:
@@ -213,30 +261,41 @@ def bench_step_breakdown(cfg, repeats: int) -> dict:
 # --------------------------------------------------------------------------------------------
 # Inference through the SavedModel
 # --------------------------------------------------------------------------------------------
-def bench_inference(cfg, out_dir: Path, repeats: int) -> dict:
-    """Median ms of ``depth_uint8`` on one frame and ``motion_uint8`` on one pair of the
-    training size, through an exported SavedModel loaded with plain ``tf.saved_model.load``,
-    and ``depth_gflops``: the depth network's forward GFLOPs per frame
-    (:func:`accounting.forward_gflops`, what the achieved fraction is counted from)."""
+def bench_inference(cfgs: list, out_dir: Path, repeats: int,
+                    conv=None) -> tuple[dict, list[float]]:
+    """``depth_uint8`` on one frame and ``motion_uint8`` on one pair of the training size,
+    through a SavedModel exported per config (one per precision) and loaded with plain
+    ``tf.saved_model.load``; all exports are timed in turn (:func:`time_in_turn`, with the
+    ceiling's ``conv`` when given). Returns ``({precision: row}, conv_gflops)``: each row has
+    the median ``depth_ms`` and ``motion_ms``, ``depth_ms_rounds`` and ``depth_gflops``, the
+    depth network's forward GFLOPs per frame (:func:`accounting.forward_gflops`, what the
+    achieved fraction is counted from)."""
     import numpy as np
     import tensorflow as tf
     from ..accounting import forward_gflops
     from ..export import export_saved_model
     from ..model import build_model
-    h, w = cfg.data.height, cfg.data.width
-    with _model_precision(cfg):
-        model = build_model(cfg.model, h, w, seed=0)
-        export_saved_model(model, out_dir, FAKE_BASELINE_M, fake_intrinsics(h, w), h, w)
-    loaded = tf.saved_model.load(str(out_dir))
+    runners, rows = [], {}
     rng = np.random.default_rng(0)
-    frame = tf.constant(rng.integers(0, 256, (1, h, w, 3), dtype=np.uint8))
-    frame2 = tf.constant(rng.integers(0, 256, (1, h, w, 3), dtype=np.uint8))
-    depth = loaded.signatures["depth_uint8"]
-    motion = loaded.signatures["motion_uint8"]
-    t_depth = timed(lambda: depth(image=frame)["depth"].numpy(), repeats, warmup=2)
-    t_motion = timed(lambda: motion(image_t=frame, image_t_prime=frame2)["intrinsics"].numpy(),
-                      repeats, warmup=2)
-    return {"depth_ms": 1e3 * statistics.median(t_depth),
-            "motion_ms": 1e3 * statistics.median(t_motion),
-            "depth_gflops": forward_gflops(cfg.model, h, w),
-            "height": h, "width": w, "repeats": repeats}
+    for cfg in cfgs:
+        h, w = cfg.data.height, cfg.data.width
+        folder = Path(out_dir) / f"model_{cfg.train.precision}"
+        with _model_precision(cfg):
+            model = build_model(cfg.model, h, w, seed=0)
+            export_saved_model(model, folder, FAKE_BASELINE_M, fake_intrinsics(h, w), h, w)
+        loaded = tf.saved_model.load(str(folder))
+        frame = tf.constant(rng.integers(0, 256, (1, h, w, 3), dtype=np.uint8))
+        frame2 = tf.constant(rng.integers(0, 256, (1, h, w, 3), dtype=np.uint8))
+        depth, motion = loaded.signatures["depth_uint8"], loaded.signatures["motion_uint8"]
+        runners.append(lambda depth=depth, frame=frame: depth(image=frame)["depth"].numpy())
+        runners.append(lambda motion=motion, frame=frame, frame2=frame2: motion(
+            image_t=frame, image_t_prime=frame2)["intrinsics"].numpy())
+        rows[cfg.train.precision] = {"depth_gflops": forward_gflops(cfg.model, h, w),
+                                     "height": h, "width": w, "repeats": repeats}
+    times, conv_gflops = time_in_turn(runners, repeats, 2, conv)
+    for i, row in enumerate(rows.values()):
+        t_depth, t_motion = times[2 * i], times[2 * i + 1]
+        row.update({"depth_ms": 1e3 * statistics.median(t_depth),
+                    "motion_ms": 1e3 * statistics.median(t_motion),
+                    "depth_ms_rounds": [1e3 * t for t in t_depth]})
+    return rows, conv_gflops
