@@ -187,7 +187,8 @@ def bench_train_steps(cfgs: list, steps: int, warmup: int = 2, count_flops=True,
         row.update({"step_s": statistics.median(t), "step_s_min": min(t), "step_s_rounds": t,
                     "samples_per_s": cfg.train.batch_size / statistics.median(t)})
         if flops:
-            row["step_gflops"] = counted_step_gflops(cfg)
+            with _model_precision(cfg):
+                row["step_gflops"] = counted_step_gflops(cfg)
     if trace_dir and trace_index is not None:
         tf.profiler.experimental.start(trace_dir)
         for _ in range(3):
@@ -217,7 +218,7 @@ def counted_step_gflops(cfg) -> float:
 def bench_step_breakdown(cfg, repeats: int) -> dict:
     """Where a training step's time goes: median seconds of the forward pass alone, forward
     plus the paper loss, forward + loss + gradients, and the whole step (the difference is
-    the all-reduce bookkeeping and the Adam update)."""
+    the all-reduce bookkeeping and the Adam update), the four timed in turn."""
     import tensorflow as tf
     from .. import losses
     with _model_precision(cfg):
@@ -247,11 +248,13 @@ def bench_step_breakdown(cfg, repeats: int) -> dict:
                                          cfg.loss, 1.0)[0]
             return total(tape.gradient(loss, model.trainable_variables))
 
-        med = lambda fn: statistics.median(timed(lambda: fn(batch).numpy(), repeats, warmup=1))
-        out = {"forward_s": med(forward), "forward_loss_s": med(forward_loss),
-               "forward_loss_grad_s": med(gradients),
-               "step_s": statistics.median(timed(
-                   lambda: float(step(batch, 1.0)[0]["loss"].numpy()), repeats, warmup=1))}
+        # In turn, so that a load burst does not land on one part and break the differences.
+        times, _ = time_in_turn([lambda fn=fn: fn(batch).numpy()
+                                 for fn in (forward, forward_loss, gradients)]
+                                + [lambda: float(step(batch, 1.0)[0]["loss"].numpy())],
+                                repeats, warmup=1)
+        out = dict(zip(("forward_s", "forward_loss_s", "forward_loss_grad_s", "step_s"),
+                       map(statistics.median, times)))
         out["loss_s"] = out["forward_loss_s"] - out["forward_s"]
         out["backward_s"] = out["forward_loss_grad_s"] - out["forward_loss_s"]
         out["update_s"] = out["step_s"] - out["forward_loss_grad_s"]
