@@ -47,7 +47,7 @@ import tensorflow as tf
 
 from . import geometry
 from .errors import STError
-from .layers import convolutions_only
+from .layers import convolutions_only, flipped_deconv_kernel, pre_flipped_kernels, stride1_deconvs
 from .observability import unknown_observability
 from .rundir import RunDir, staged_dir
 
@@ -107,6 +107,11 @@ class DepthMotionModule(tf.Module):
                 name="intrinsics_per_calibration")
         self.observability_json = tf.Variable(self._observability_text, trainable=False,
                                               name="observability_json")
+        # The depth and motion signatures run the decoder's stride-1 transposed convolutions as
+        # forward convolutions on kernels flipped once, here (layers.pre_flipped_kernels).
+        self.flipped_deconv_kernels = [
+            tf.Variable(flipped_deconv_kernel(layer.kernel), trainable=False,
+                        name=f"{layer.name}_flipped") for layer in stride1_deconvs(model)]
         # Constants for the fixed-size graphs: LiteRT keeps tf.Variables as resource variables
         # that its interpreter only fills through a separate initialiser subgraph.
         self._baseline = float(baseline_m)
@@ -166,7 +171,8 @@ class DepthMotionModule(tf.Module):
 
     @tf.function(jit_compile=False)
     def depth(self, image):
-        return self._depth(image)
+        with pre_flipped_kernels(self.model, self.flipped_deconv_kernels):
+            return self._depth(image)
 
     @tf.function(jit_compile=False)
     def motion(self, image_t, image_t_prime):

@@ -481,16 +481,21 @@ class Deconv2D(keras.layers.Conv2DTranspose):
             problems.append(f"output_padding={self.output_padding}")
         _reject_unsupported(self, problems)
 
-    def _stride1(self, inputs, kernel):
+    def _stride1_pads(self) -> list[list[int]]:
         # y[j] = sum_t x[j + p - t] k[t] with p = (k - 1) // 2 the forward conv's padding
         # before: a correlation with the flipped kernel, padded k - 1 - p before and p after.
-        pads = [[0, 0]]
-        for k in self.kernel_size:
-            p = (k - 1) // 2
-            pads.append([k - 1 - p, p])
-        flipped = tf.transpose(tf.reverse(kernel, [0, 1]), [0, 1, 3, 2])
-        return conv2d_small(inputs, flipped, (1, 1), pads[1:], self.matmul_max_pixels,
-                            uses_forward_gradients(self.gradients))
+        return [[k - 1 - (k - 1) // 2, (k - 1) // 2] for k in self.kernel_size]
+
+    def _stride1(self, inputs, kernel):
+        return conv2d_small(inputs, flipped_deconv_kernel(kernel), (1, 1), self._stride1_pads(),
+                            self.matmul_max_pixels, uses_forward_gradients(self.gradients))
+
+    def _stride1_pre_flipped(self, inputs, flipped):
+        # One plain convolution on every map size; "SAME" (odd kernels: symmetric padding) is
+        # the form TensorFlow fuses with the bias and activation.
+        pads = self._stride1_pads()
+        padding = "SAME" if all(a == b for a, b in pads) else [[0, 0], *pads, [0, 0]]
+        return tf.nn.conv2d(inputs, flipped, 1, padding)
 
     def _stride2(self, inputs, kernel):
         (kh, kw) = self.kernel_size
@@ -524,10 +529,14 @@ class Deconv2D(keras.layers.Conv2DTranspose):
         return self.formulation == "forward"
 
     def call(self, inputs):
-        if not self.uses_forward_convs():
+        pre_flipped = getattr(self, "pre_flipped_kernel", None)   # pre_flipped_kernels
+        if pre_flipped is not None:
+            y = self._stride1_pre_flipped(inputs, tf.cast(pre_flipped, inputs.dtype))
+        elif not self.uses_forward_convs():
             return super().call(inputs)
-        kernel = tf.cast(self.kernel, inputs.dtype)
-        y = (self._stride1 if self.strides[0] == 1 else self._stride2)(inputs, kernel)
+        else:
+            kernel = tf.cast(self.kernel, inputs.dtype)
+            y = (self._stride1 if self.strides[0] == 1 else self._stride2)(inputs, kernel)
         if self.use_bias:
             y = tf.nn.bias_add(y, tf.cast(self.bias, y.dtype))
         return self.activation(y) if self.activation is not None else y
@@ -592,6 +601,47 @@ class SmallMapConv2D(keras.layers.Conv2D):
     def get_config(self):
         return {**super().get_config(), "matmul_max_pixels": self.matmul_max_pixels,
                 "gradients": self.gradients}
+
+
+def flipped_deconv_kernel(kernel):
+    """A stride-1 ``Deconv2D``'s kernel ``[kh, kw, C_out, C_in]`` as the kernel of the forward
+    convolution that computes it: flipped in space, ``[kh, kw, C_in, C_out]``."""
+    return tf.transpose(tf.reverse(kernel, [0, 1]), [0, 1, 3, 2])
+
+
+def stride1_deconvs(model: keras.Layer) -> list:
+    """``model``'s stride-1 ``Deconv2D`` layers, in a fixed order."""
+    return [layer for layer in model._flatten_layers()
+            if isinstance(layer, Deconv2D) and tuple(layer.strides) == (1, 1)]
+
+
+@contextlib.contextmanager
+def pre_flipped_kernels(model: keras.Layer, kernels: list):
+    """Inside the block, ``model``'s stride-1 ``Deconv2D`` layers (:func:`stride1_deconvs`,
+    in that order) trace one forward convolution on the given ``kernels``, each
+    :func:`flipped_deconv_kernel` of its layer's kernel, computed once by the caller.
+
+    For graphs whose weights do not change between calls (the SavedModel). Flipping a kernel
+    in every call costs about what the forward form saves; on pre-flipped kernels the
+    paper-size depth network ran 1.12x faster than on TensorFlow's transposed convolution,
+    with identical outputs (results/inference_small_maps)."""
+    layers = stride1_deconvs(model)
+    if len(layers) != len(kernels):
+        raise ValueError(f"{len(kernels)} pre-flipped kernels for {len(layers)} stride-1 "
+                         "Deconv2D layers")
+    for layer, kernel in zip(layers, kernels):
+        want = (*layer.kernel_size, layer.kernel.shape[3], layer.kernel.shape[2])
+        if tuple(kernel.shape) != want:
+            raise ValueError(f"{layer.name}: pre-flipped kernel {tuple(kernel.shape)}, "
+                             f"expected {want}")
+    # object.__setattr__: a variable set as a layer attribute would be tracked as the layer's.
+    for layer, kernel in zip(layers, kernels):
+        object.__setattr__(layer, "pre_flipped_kernel", kernel)
+    try:
+        yield
+    finally:
+        for layer in layers:
+            object.__setattr__(layer, "pre_flipped_kernel", None)
 
 
 @contextlib.contextmanager

@@ -15,6 +15,7 @@ import tensorflow as tf
 from st_monodepth import export, inference, predictors, training
 from st_monodepth.data import kitti, pipeline
 from st_monodepth.evaluation import protocols
+from st_monodepth.layers import flipped_deconv_kernel, stride1_deconvs
 from st_monodepth.model import build_model
 
 from test_training import tiny_config
@@ -83,6 +84,23 @@ def test_exported_model_matches_in_process_model(synthetic_root, trained_run, ex
     np.testing.assert_allclose(out["K"], ref_motion["intrinsics"].numpy(), rtol=1e-5)
     assert float(out["baseline"]) == pytest.approx(meta["baseline_m"])
     assert out["depth"].shape == batch.shape[:3]
+
+
+def _op_types(concrete) -> set[str]:
+    graph_def = concrete.graph.as_graph_def()
+    nodes = list(graph_def.node) + [n for f in graph_def.library.function for n in f.node_def]
+    return {n.op for n in nodes}
+
+
+def test_savedmodel_depth_runs_the_decoder_on_kernels_flipped_once(trained_run, exported):
+    # No kernel flip left in the served graph: each one cost about what it saved.
+    loaded = tf.saved_model.load(str(exported))
+    model = training.load_trained_model(trained_run)[0]
+    flipped = loaded.flipped_deconv_kernels
+    assert len(flipped) == len(stride1_deconvs(model)) > 0
+    for layer, kernel in zip(stride1_deconvs(model), flipped):
+        np.testing.assert_array_equal(kernel.numpy(), flipped_deconv_kernel(layer.kernel).numpy())
+    assert "ReverseV2" not in _op_types(loaded.signatures["depth_uint8"])
 
 
 def test_an_empty_batch_gives_empty_outputs(exported):

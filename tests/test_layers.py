@@ -12,7 +12,8 @@ from st_monodepth.bench.steps import count_graph_flops
 from st_monodepth.layers import (MATMUL_MAX_PIXELS, Deconv2D, GradientScale, MaskedUnpool,
                                  MaxPoolMask, SmallMapConv2D, conv2d_column_groups,
                                  conv2d_forward_gradients, conv2d_small, convolutions_only,
-                                 same_padding, set_conv_gradients)
+                                 flipped_deconv_kernel, pre_flipped_kernels, same_padding,
+                                 set_conv_gradients, stride1_deconvs)
 
 
 def _reference_unpool(values: np.ndarray, pre_pool: np.ndarray) -> np.ndarray:
@@ -213,6 +214,42 @@ def test_deconv2d_equals_the_keras_layer(kernel, strides, size):
     ref.activation = new.activation = keras.activations.linear
     a, b = ref(x).numpy(), new(x).numpy()
     np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-5 * np.abs(a).max())
+
+
+@pytest.mark.parametrize("kernel", [1, 2, 3, 4, 5, (3, 5)])
+def test_deconv2d_on_pre_flipped_kernels_equals_the_keras_layer(kernel):
+    # What the SavedModel's depth signature runs: one forward conv on a kernel flipped once
+    # ("SAME" padding for odd kernels, explicit for even ones).
+    ref, new = _twin_transposed(kernel, 1, activation="relu")
+    x = tf.random.stateless_normal([2, 6, 10, 3], seed=[4, 2])
+    a = ref(x).numpy()
+    assert stride1_deconvs(new) == [new]
+    flipped = [tf.Variable(flipped_deconv_kernel(new.kernel))]
+    with pre_flipped_kernels(new, flipped):
+        b = new(x).numpy()
+    np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-5 * np.abs(a).max())
+    assert new.pre_flipped_kernel is None                # restored after the block
+    # A kernel that is not its layer's flipped one is changed in the variable, not ignored.
+    flipped[0].assign(2.0 * flipped[0])
+    with pre_flipped_kernels(new, flipped):
+        c = new(x).numpy()
+    assert not np.allclose(c, a)
+
+
+def test_pre_flipped_kernels_must_match_the_stride1_layers():
+    stride2 = Deconv2D(4, 3, strides=2, padding="same")
+    stride1 = Deconv2D(4, 3, strides=1, padding="same")
+    x = tf.zeros([1, 4, 4, 3])
+    stride2(x), stride1(x)
+    assert stride1_deconvs(stride2) == []
+    with pytest.raises(ValueError, match="2 pre-flipped kernels for 1 stride-1"):
+        with pre_flipped_kernels(stride1, [stride1.kernel] * 2):
+            pass
+    # The unflipped kernel [3, 3, 4 out, 3 in] has its channel axes the wrong way round.
+    with pytest.raises(ValueError,
+                       match=r"pre-flipped kernel \(3, 3, 4, 3\), expected \(3, 3, 3, 4\)"):
+        with pre_flipped_kernels(stride1, [stride1.kernel]):
+            pass
 
 
 @pytest.mark.parametrize("gradients", ["forward", "tensorflow"])
