@@ -51,6 +51,11 @@ took 1.09-1.20x as long in float32 and 1.13x in bf16 (a bf16-native AMD EPYC wit
 ``results/xla_deconv``). The choice is made when the graph is traced: a SavedModel, LiteRT or
 ONNX export carries the formulation of the process that exported it. ``model.deconv_formulation``
 sets it for a whole model (:func:`set_deconv_formulation`).
+The SavedModel's depth signature overrides it for the stride-1 layers: they run one forward
+convolution each on a kernel the export flipped once (:func:`pre_flipped_kernels`). The forward
+form's flip in every call cost about what it saved (grappler does not fold it); without it the
+paper-size depth network ran 1.10x faster than on oneDNN's transposed convolution, with the
+same outputs (``results/inference_small_maps``).
 
 Convolutions on small maps
 --------------------------
