@@ -107,7 +107,7 @@ class DepthMotionModule(tf.Module):
                 name="intrinsics_per_calibration")
         self.observability_json = tf.Variable(self._observability_text, trainable=False,
                                               name="observability_json")
-        # The depth and motion signatures run the decoder's stride-1 transposed convolutions as
+        # The depth signatures run the decoder's stride-1 transposed convolutions as
         # forward convolutions on kernels flipped once, here (layers.pre_flipped_kernels).
         self.flipped_deconv_kernels = [
             tf.Variable(flipped_deconv_kernel(layer.kernel), trainable=False,

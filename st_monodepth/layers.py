@@ -628,7 +628,7 @@ def pre_flipped_kernels(model: keras.Layer, kernels: list):
 
     For graphs whose weights do not change between calls (the SavedModel). Flipping a kernel
     in every call costs about what the forward form saves; on pre-flipped kernels the
-    paper-size depth network ran 1.12x faster than on TensorFlow's transposed convolution,
+    paper-size depth network ran 1.10-1.12x faster than on TensorFlow's transposed convolution,
     with identical outputs (results/inference_small_maps)."""
     layers = stride1_deconvs(model)
     if len(layers) != len(kernels):
