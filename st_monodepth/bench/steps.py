@@ -200,8 +200,7 @@ def bench_train_steps(cfgs: list, steps: int, warmup: int = 2, count_flops=True,
 def bench_train_step(cfg, steps: int, warmup: int = 2, count_flops: bool = True,
                      trace_dir: str | None = None) -> dict:
     """Seconds per full training step of ``cfg`` alone (:func:`bench_train_steps`' row)."""
-    rows, _ = bench_train_steps([cfg], steps, warmup, count_flops, trace_dir,
-                                trace_index=0 if trace_dir else None)
+    rows, _ = bench_train_steps([cfg], steps, warmup, count_flops, trace_dir, trace_index=0)
     return rows[0]
 
 
