@@ -47,7 +47,8 @@ import tensorflow as tf
 
 from . import geometry
 from .errors import STError
-from .layers import convolutions_only, flipped_deconv_kernel, pre_flipped_kernels, stride1_deconvs
+from .convolutions import flipped_deconv_kernel
+from .layers import convolutions_only, pre_flipped_kernels, stride1_deconvs
 from .observability import unknown_observability
 from .rundir import RunDir, staged_dir
 

@@ -15,7 +15,8 @@ import tensorflow as tf
 from st_monodepth import export, inference, predictors, training
 from st_monodepth.data import kitti, pipeline
 from st_monodepth.evaluation import protocols
-from st_monodepth.layers import flipped_deconv_kernel, stride1_deconvs
+from st_monodepth.convolutions import flipped_deconv_kernel
+from st_monodepth.layers import stride1_deconvs
 from st_monodepth.model import build_model
 
 from test_training import tiny_config

@@ -16,7 +16,7 @@ import numpy as np
 import tensorflow as tf
 
 from st_monodepth.bench.timing import interleaved_times_ms
-from st_monodepth.layers import conv2d_forward_gradients, same_padding
+from st_monodepth.convolutions import conv2d_forward_gradients, same_padding
 from st_monodepth.runtime import onednn_enabled
 
 # (input H, W, C_in, C_out, kernel): the paper preset's stride-1 encoder and decoder shapes.
