@@ -68,6 +68,17 @@ def _to_float(image):
     return tf.cast(image, tf.float32)
 
 
+def _resize(images, size, antialias: bool = False):
+    """Bilinear ``tf.image.resize`` of ``images [N, H, W, C]`` to ``size`` (H', W'), skipped
+    where ``images`` already has that size: the resize is then an identity (to 6e-8 with
+    antialiasing) that still cost a pass over the frame, 1.5-3 ms at 512x256
+    (results/inference_overheads). The sizes are compared when the graph runs: the signatures
+    take any size."""
+    same = tf.reduce_all(tf.equal(tf.shape(images)[1:3], size))
+    return tf.cond(same, lambda: tf.identity(images),
+                   lambda: tf.image.resize(images, size, method="bilinear", antialias=antialias))
+
+
 def _with_structure(flat_fn, structure):
     """``flat_fn`` (returns a flat list of tensors) returning ``structure``'s dict instead."""
     def named(*images):
@@ -119,8 +130,8 @@ class DepthMotionModule(tf.Module):
         self._intrinsics = [float(v) for v in np.asarray(intrinsics_train, np.float32)]
 
     def _prepare(self, image):
-        image = _to_float(image)
-        return tf.image.resize(image, self._hw, method="bilinear", antialias=True)
+        image = _resize(_to_float(image), self._hw, antialias=True)
+        return tf.ensure_shape(image, [None, *self._hw, 3])
 
     def _disparity(self, image_train_size):
         """``[N, Ht, Wt, 3]`` float (0..1) -> left disparity ``[N, Ht, Wt, 1]``, fraction of W."""
@@ -148,7 +159,7 @@ class DepthMotionModule(tf.Module):
 
         def compute():
             disp = self._disparity(self._prepare(image))
-            disp = tf.image.resize(disp, tf.stack([h, w]), method="bilinear")[..., 0]
+            disp = _resize(disp, tf.stack([h, w]))[..., 0]
             return self._metric(disp, w, self.baseline_m, self.intrinsics_train[0])
 
         empty = tf.zeros(tf.stack([0, h, w]))

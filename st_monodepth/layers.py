@@ -397,9 +397,11 @@ class SmallMapConv2D(keras.layers.Conv2D):
         return super().convolution_op(inputs, kernel)         # Keras' own op
 
     def _on_column_groups(self, inputs, kernel, pads) -> bool:
-        """Whether :func:`conv2d_column_groups` computes this call (:mod:`st_monodepth.convolutions`)."""
+        """Whether :func:`conv2d_column_groups` computes this call (:mod:`st_monodepth.convolutions`): not in
+        graphs that run oneDNN's kernels, whose own convolution to 2 outputs is the faster."""
         kw, c_in = kernel.shape[1], kernel.shape[2]
-        return (self.column_groups and tuple(self.strides) == (1, 1)
+        return (self.column_groups and not runs_onednn_kernels()
+                and tuple(self.strides) == (1, 1)
                 and tuple(self.dilation_rate) == (1, 1)
                 and self.filters <= COLUMN_GROUP_MAX_FILTERS
                 and c_in <= COLUMN_GROUP_MAX_CHANNELS

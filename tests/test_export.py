@@ -104,6 +104,22 @@ def test_savedmodel_depth_runs_the_decoder_on_kernels_flipped_once(trained_run, 
     assert "ReverseV2" not in _op_types(loaded.signatures["depth_uint8"])
 
 
+@pytest.mark.parametrize("antialias", [False, True])
+def test_resize_is_skipped_where_the_size_is_already_right(antialias):
+    """The signatures take any size, so the check runs in the graph: at the training size
+    the frame passes bit for bit (the resize would change it by rounding), elsewhere it is
+    tf.image.resize's."""
+    fn = tf.function(lambda x, size: export._resize(x, size, antialias),
+                     input_signature=[tf.TensorSpec([None, None, None, 3]),
+                                      tf.TensorSpec([2], tf.int32)])
+    x = tf.random.stateless_uniform([2, 6, 10, 3], seed=[3, 4])
+    np.testing.assert_array_equal(fn(x, tf.constant([6, 10])).numpy(), x.numpy())
+    for size in ([12, 20], [6, 20], [3, 10]):
+        np.testing.assert_array_equal(
+            fn(x, tf.constant(size)).numpy(),
+            tf.image.resize(x, size, method="bilinear", antialias=antialias).numpy())
+
+
 def test_an_empty_batch_gives_empty_outputs(exported):
     """[0, H, W, 3] through the SavedModel: zero-length outputs of the right shapes, also
     where oneDNN's fused convolution rejects a zero-size batch (AVX-512 CPUs)."""

@@ -527,10 +527,12 @@ def test_convolutions_only_traces_convolutions_and_restores_the_threshold():
 
 
 @pytest.mark.parametrize("jit", [False, True])
-def test_small_map_conv_runs_two_output_layers_on_column_groups(jit):
-    """Where it applies (stride 1, <= 2 outputs, <= 16 inputs, width a multiple of 4) the
-    layer equals Keras' Conv2D, under XLA too; elsewhere, and inside convolutions_only, it
-    is Keras' convolution."""
+def test_small_map_conv_runs_two_output_layers_on_column_groups(monkeypatch, jit):
+    """Where it applies (stride 1, <= 2 outputs, <= 16 inputs, width a multiple of 4, no
+    oneDNN kernels) the layer equals Keras' Conv2D, under XLA too; elsewhere, and inside
+    convolutions_only, it is Keras' convolution."""
+    import st_monodepth.layers as layers_module
+    monkeypatch.setattr(layers_module, "onednn_enabled", lambda: False)
     def twin(filters, c_in, **kwargs):
         ref = keras.layers.Conv2D(filters, 3, padding="same", **kwargs)
         new = SmallMapConv2D(filters, 3, padding="same", **kwargs)
@@ -557,6 +559,30 @@ def test_small_map_conv_runs_two_output_layers_on_column_groups(jit):
     with convolutions_only(model):
         assert not new._on_column_groups(x, new.kernel, [[1, 1], [1, 1]])
     assert new.column_groups
+
+
+def test_column_groups_only_where_onednn_kernels_do_not_run(monkeypatch):
+    """With oneDNN's ops on, a graph TensorFlow runs convolves the 2-output layer plainly
+    (oneDNN's convolution is the faster there); one XLA compiles keeps the column groups."""
+    import st_monodepth.layers as layers_module
+    monkeypatch.setattr(layers_module, "onednn_enabled", lambda: True)
+    layer = SmallMapConv2D(2, 3, padding="same")
+    layer.build((None, None, None, 8))
+    x = tf.zeros([1, 6, 16, 8])
+    pads = [[1, 1], [1, 1]]
+    seen = {}
+
+    def probe(x, jit):
+        seen[jit] = layer._on_column_groups(x, layer.kernel, pads)
+        return x
+
+    for jit in (False, True):
+        tf.function(lambda x, jit=jit: probe(x, jit), jit_compile=jit).get_concrete_function(
+            tf.TensorSpec(x.shape, tf.float32))
+    assert seen == {False: False, True: True}
+    assert not layer._on_column_groups(x, layer.kernel, pads)       # eagerly: oneDNN's kernels
+    monkeypatch.setattr(layers_module, "onednn_enabled", lambda: False)
+    assert layer._on_column_groups(x, layer.kernel, pads)
 
 
 # --------------------------------------------------------------------------------------------
@@ -597,7 +623,10 @@ def test_gradient_scale_rejects_a_negative_scale_and_round_trips():
     lambda g: SmallMapConv2D(2, 3, padding="same", gradients=g),        # on column groups
     lambda g: Deconv2D(4, 3, strides=1, formulation="forward", gradients=g),
     lambda g: Deconv2D(4, 3, strides=2, formulation="forward", gradients=g)])
-def test_forward_gradients_trace_no_backprop_kernels(make):
+def test_forward_gradients_trace_no_backprop_kernels(monkeypatch, make):
+    import st_monodepth.layers as layers_module
+    # Column groups run only where oneDNN's kernels do not (the second case).
+    monkeypatch.setattr(layers_module, "onednn_enabled", lambda: False)
     backprop = {"Conv2DBackpropInput", "Conv2DBackpropFilter"}
     assert not backprop & _op_types_for(make("forward"), [2, 8, 16, 3])
     assert backprop <= _op_types_for(make("tensorflow"), [2, 8, 16, 3])
