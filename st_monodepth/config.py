@@ -39,6 +39,9 @@ ConvGradients = Literal["auto", "forward", "tensorflow"]
 # convolutions"): "auto" = TensorFlow's transposed convolution in graphs that run its oneDNN
 # kernels (oneDNN ops on, not compiled by XLA), the forward-convolution form elsewhere.
 DeconvFormulation = Literal["auto", "forward", "transpose"]
+# Whose kernels XLA's CPU convolutions and matmuls run: oneDNN's or XLA's own
+# (runtime.set_xla_kernels). Not on/off: YAML reads those as booleans.
+XlaKernels = Literal["auto", "onednn", "xla"]
 # The model's parameter groups (``STMonoDepth.parameter_groups``): the keys of
 # train.lr_multipliers, lr_multiplier_steps, lr_start_steps and group_beta_1. "motion_code"
 # (the combined arch's optional 1x1 conv shared by the three FC groups) and "pose_cnn"
@@ -62,6 +65,7 @@ ON_NONFINITE: tuple[str, ...] = get_args(OnNonFinite)
 STRATEGIES: tuple[str, ...] = get_args(Strategy)
 CONV_GRADIENTS: tuple[str, ...] = get_args(ConvGradients)
 DECONV_FORMULATIONS: tuple[str, ...] = get_args(DeconvFormulation)
+XLA_KERNELS: tuple[str, ...] = get_args(XlaKernels)
 PARAMETER_GROUPS: tuple[str, ...] = get_args(ParameterGroup)
 # The order of the predicted intrinsics vector [..., 4] everywhere (docs/design.md,
 # conventions): pixels of the image the vector refers to. Here rather than in geometry.py so
@@ -252,6 +256,12 @@ class TrainConfig:
     # the missing ones and exits (hosts of a cluster job rarely start within the same minute).
     cluster_timeout_s: float = 600.0
     jit_compile: bool = False         # compile the train step with XLA
+    # With jit_compile: "onednn" runs XLA's CPU convolutions and matmuls as oneDNN calls, "xla"
+    # on XLA's own kernels. "auto": oneDNN where TensorFlow's own oneDNN ops are on (x86 with
+    # AVX512-VNNI, AVX512-BF16 or AMX) and there is no GPU; measured there 1.09x (float32) and
+    # 1.13x (bf16) faster for the cpu preset's step (results/xla_onednn, where eight demo
+    # seeds decide the default). Applied once per process, before its first XLA compilation.
+    xla_kernels: XlaKernels = "xla"
     # Steps the intrinsics self-diagnosis averages the predicted rotations over
     # (st_monodepth/observability.py): RUN/observability.json and the verdict_* log fields.
     observability_window: int = 200

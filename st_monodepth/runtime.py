@@ -13,7 +13,7 @@ from pathlib import Path
 import keras
 import tensorflow as tf
 
-from .config import PRECISIONS, STRATEGIES
+from .config import PRECISIONS, STRATEGIES, XLA_KERNELS
 # /proc/cpuinfo flags of the x86 units that run bfloat16 arithmetic natively.
 BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
 # The vector extensions worth reporting next to a speed figure.
@@ -52,6 +52,34 @@ def onednn_enabled() -> bool:
         return bool(_pywrap_util_port.IsMklEnabled())
     except (ImportError, AttributeError):
         return False
+
+
+# XLA's option that rewrites its CPU convolutions and matmuls into oneDNN calls (TF 2.22).
+XLA_ONEDNN_FLAG = "--xla_cpu_experimental_onednn_custom_call"
+
+
+def resolve_xla_kernels(mode: str) -> bool:
+    """``train.xla_kernels`` -> whether XLA should call oneDNN. "auto": where TensorFlow's own
+    oneDNN ops are on and there is no GPU, the machines it was measured on (config.py)."""
+    if mode not in XLA_KERNELS:
+        raise ValueError(f"train.xla_kernels must be one of {list(XLA_KERNELS)}, got {mode!r}")
+    if mode == "auto":
+        return onednn_enabled() and not tf.config.list_physical_devices("GPU")
+    return mode == "onednn"
+
+
+def set_xla_kernels(mode: str) -> bool:
+    """Put ``train.xla_kernels``' choice into ``XLA_FLAGS`` and return whether XLA will call
+    oneDNN. XLA reads ``XLA_FLAGS`` once, at the process's first XLA compilation, so this must
+    run before it (the train step does, when it is built); a choice the user already wrote
+    into ``XLA_FLAGS`` is kept and reported."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    for word in flags.split():
+        if word.split("=", 1)[0] == XLA_ONEDNN_FLAG:
+            return word.split("=", 1)[-1].lower() in ("true", "1", XLA_ONEDNN_FLAG)
+    on = resolve_xla_kernels(mode)
+    os.environ["XLA_FLAGS"] = f"{flags} {XLA_ONEDNN_FLAG}={str(on).lower()}".strip()
+    return on
 
 
 def xla_compiling() -> bool:

@@ -85,3 +85,46 @@ def test_xla_compiling_is_true_only_while_tracing_a_jit_compiled_function():
     tf.function(lambda x: inner(x), jit_compile=True)(tf.constant(1.0))
     assert seen == {"xla": True, "graph": False, "nested": True}
     assert runtime.xla_compiling() is False          # eager
+
+
+@pytest.mark.parametrize("onednn,mode,expected", [(True, "auto", True), (False, "auto", False),
+                                                  (False, "onednn", True), (True, "xla", False)])
+def test_xla_kernels_auto_follows_tensorflows_onednn_ops(monkeypatch, onednn, mode, expected):
+    monkeypatch.setattr(runtime, "onednn_enabled", lambda: onednn)
+    assert runtime.resolve_xla_kernels(mode) is expected
+    monkeypatch.setenv("XLA_FLAGS", "--xla_dump_hlo_as_text")
+    assert runtime.set_xla_kernels(mode) is expected
+    assert os.environ["XLA_FLAGS"] == (f"--xla_dump_hlo_as_text {runtime.XLA_ONEDNN_FLAG}="
+                                       f"{str(expected).lower()}")
+
+
+@pytest.mark.parametrize("flags,expected", [("--xla_cpu_experimental_onednn_custom_call=false", False),
+                                            ("--xla_cpu_experimental_onednn_custom_call", True)])
+def test_set_xla_kernels_keeps_the_users_own_flag(monkeypatch, flags, expected):
+    monkeypatch.setenv("XLA_FLAGS", flags)
+    assert runtime.set_xla_kernels("onednn" if not expected else "xla") is expected
+    assert os.environ["XLA_FLAGS"] == flags
+
+
+def test_xla_kernels_refuses_an_unknown_mode():
+    with pytest.raises(ValueError, match="train.xla_kernels"):
+        runtime.resolve_xla_kernels("on")
+
+
+def test_xla_onednn_flag_set_after_importing_tensorflow_reaches_xla(tmp_path):
+    """XLA reads XLA_FLAGS at its first compilation, not at import: set then, its CPU
+    convolution becomes a oneDNN call (a fresh interpreter, since the flags are read once)."""
+    script = (
+        "import os, glob, tensorflow as tf\n"
+        "from st_monodepth.runtime import set_xla_kernels\n"
+        f"os.environ['XLA_FLAGS'] = '--xla_dump_to={tmp_path} --xla_dump_hlo_as_text'\n"
+        "assert set_xla_kernels('onednn')\n"
+        "k = tf.ones([3, 3, 8, 8])\n"
+        "tf.function(lambda x: tf.nn.conv2d(x, k, 1, 'SAME'), jit_compile=True)(tf.ones([1, 8, 8, 8]))\n"
+        f"hlo = ''.join(open(p).read() for p in glob.glob('{tmp_path}/*after_optimizations.txt'))\n"
+        "print('onednn' if '__onednn$convolution' in hlo else 'xla')\n")
+    env = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3"}
+    env.pop("XLA_FLAGS", None)
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
+                         timeout=180, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "onednn", out.stderr[-2000:]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import tensorflow as tf
 
 from ..config import Config
+from ..runtime import set_xla_kernels
 from .. import losses as losses_lib
 
 
@@ -63,7 +64,8 @@ class TrainStep:
 
     ``jit_compile`` compiles the step with XLA (the network has no argmax ops, see
     :mod:`st_monodepth.layers`), as one cluster for forward, loss and gradients and one for
-    the update.
+    the update, with its convolutions as oneDNN calls where ``train.xla_kernels`` says
+    (:func:`st_monodepth.runtime.set_xla_kernels`).
     """
 
     def __init__(self, model, optimizers, cfg: Config, strategy: tf.distribute.Strategy,
@@ -71,6 +73,8 @@ class TrainStep:
         self.model, self.optimizers, self.cfg, self.strategy = model, optimizers, cfg, strategy
         self.variables = [v for _, vs in optimizers for v in vs]
         jit = cfg.train.jit_compile if jit_compile is None else bool(jit_compile)
+        # Whether XLA calls oneDNN for this step (train.xla_kernels); None without XLA.
+        self.xla_onednn = set_xla_kernels(cfg.train.xla_kernels) if jit else None
         self.single_device = strategy.num_replicas_in_sync == 1 and not isinstance(
             strategy, (tf.distribute.MirroredStrategy, tf.distribute.MultiWorkerMirroredStrategy))
         if self.single_device and jit:
