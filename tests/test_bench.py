@@ -192,3 +192,16 @@ def test_train_step_call_prepares_the_model_then_traces_one_step():
     second = call()
     assert isinstance(first, float) and isinstance(second, float)
     assert second != first          # the first step updated the weights
+
+
+def test_profiled_op_times_sees_the_ops_of_a_traced_function(tmp_path):
+    import tensorflow as tf
+    from st_monodepth.bench.profile import op_times, profiled_op_times
+    a = tf.random.stateless_normal([64, 64], seed=[1, 2])
+    fn = tf.function(lambda: tf.matmul(a, a) + 1.0)
+    fn()
+    times = profiled_op_times(lambda: fn().numpy(), 2)
+    matmuls = [t for (op_type, _), t in times.items() if "MatMul" in op_type]
+    assert matmuls and all(t > 0 for t in matmuls), dict(times)
+    with pytest.raises(FileNotFoundError, match=str(tmp_path)):
+        op_times(str(tmp_path))

@@ -5,11 +5,11 @@ Op time is summed over TensorFlow's two inter-op threads: ops that overlap count
 
     python results/inference_overheads/profile_depth.py [CALLS]
 """
-import collections, glob, re, statistics, sys, tempfile, time
+import collections, re, statistics, sys, tempfile, time
 import numpy as np, tensorflow as tf
-from tensorflow.tsl.profiler.protobuf import xplane_pb2
 from st_monodepth import export
 from st_monodepth.accounting import architecture_plan
+from st_monodepth.bench.profile import profiled_op_times
 from st_monodepth.bench.steps import FAKE_BASELINE_M, fake_intrinsics
 from st_monodepth.config import Config
 from st_monodepth.model import build_model
@@ -27,29 +27,11 @@ for i in range(15):
     t0 = time.perf_counter()
     depth(image=frame)["depth"].numpy()
     wall.append(time.perf_counter() - t0)
-with tempfile.TemporaryDirectory() as trace:
-    tf.profiler.experimental.start(trace)
-    for _ in range(calls):
-        depth(image=frame)["depth"].numpy()
-    tf.profiler.experimental.stop()
-    space = xplane_pb2.XSpace()
-    with open(sorted(glob.glob(trace + "/**/*.xplane.pb", recursive=True))[-1], "rb") as f:
-        space.ParseFromString(f.read())
 by_type, by_name = collections.Counter(), collections.Counter()
-for plane in space.planes:
-    for line in plane.lines:
-        if "tf_Compute" not in line.name:
-            continue
-        for event in line.events:
-            name = plane.event_metadata[event.metadata_id].name
-            if ":" not in name:
-                continue
-            op_name, op_type = name.rsplit(":", 1)
-            if op_type.strip() in {"Process", "Run"}:
-                continue
-            ms = event.duration_ps / 1e9 / calls
-            by_type[op_type] += ms
-            by_name[(op_type, op_name)] += ms
+for (op_type, op_name), seconds in profiled_op_times(
+        lambda: depth(image=frame)["depth"].numpy(), calls).items():
+    by_type[op_type] += 1e3 * seconds
+    by_name[(op_type, op_name)] += 1e3 * seconds
 print(f"wall {1e3 * statistics.median(wall[5:]):.1f} ms a frame (median of 10); "
       f"op time {sum(by_type.values()):.1f} ms")
 for op_type, ms in by_type.most_common(15):
