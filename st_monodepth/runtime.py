@@ -1,9 +1,12 @@
-"""Where training runs: number precision and the ``tf.distribute`` strategy.
+"""Where training runs: number precision, whose kernels XLA runs, and the ``tf.distribute`` strategy.
 
 ``train.precision: auto`` (the default) picks ``mixed_bfloat16`` only where the device computes
 bfloat16 natively: a CPU with AMX-BF16 or AVX512-BF16, or a GPU of compute capability >= 8.0.
 Elsewhere TensorFlow emulates bfloat16, which measured 3x *slower* than float32 on an AVX-512
 CPU without those units, so ``auto`` means float32 there.
+
+``train.xla_kernels`` says whether a step XLA compiles runs its CPU convolutions and matmuls as
+oneDNN calls or on XLA's own kernels (:func:`set_xla_kernels`; results/xla_onednn).
 """
 from __future__ import annotations
 
