@@ -259,9 +259,9 @@ class TrainConfig:
     # With jit_compile: "onednn" runs XLA's CPU convolutions and matmuls as oneDNN calls, "xla"
     # on XLA's own kernels. "auto": oneDNN where TensorFlow's own oneDNN ops are on (x86 with
     # AVX512-VNNI, AVX512-BF16 or AMX) and there is no GPU; measured there 1.09x (float32) and
-    # 1.13x (bf16) faster for the cpu preset's step (results/xla_onednn, where eight demo
-    # seeds decide the default). Applied once per process, before its first XLA compilation.
-    xla_kernels: XlaKernels = "xla"
+    # 1.13x (bf16) faster for the cpu preset's step, and over eight demo seeds no worse
+    # (results/xla_onednn). Applied once per process, before its first XLA compilation.
+    xla_kernels: XlaKernels = "auto"
     # Steps the intrinsics self-diagnosis averages the predicted rotations over
     # (st_monodepth/observability.py): RUN/observability.json and the verdict_* log fields.
     observability_window: int = 200
