@@ -352,6 +352,7 @@ def test_train_on_kitti_root_sets_the_steps_from_epochs_in_a_copy(synthetic_root
     class RecordingTrainer:       # stands in for the real one: only the config handed over
         role = cluster.Role(0, 1)  # a one-process run's chief, which writes data_info.json
         precision = "mixed_bfloat16"   # as "auto" resolves where bf16 is native
+        xla_onednn = True              # as xla_kernels "auto" resolves where oneDNN is on
 
         def __init__(self, cfg, run_dir, *args, **kwargs):
             seen["cfg"] = cfg
@@ -370,8 +371,10 @@ def test_train_on_kitti_root_sets_the_steps_from_epochs_in_a_copy(synthetic_root
                                          epochs=2.0)
     assert steps == seen["cfg"].train.steps == math.ceil(2.0 * n / cfg.train.batch_size) != 7
     assert cfg.to_dict() == before and seen["cfg"].model == cfg.model
-    # The precision the trainer resolved is kept with the run, for reports written elsewhere.
-    assert RunDir(tmp_path / "run").read_data_info()["precision"] == "mixed_bfloat16"
+    # The precision and XLA's kernels the trainer resolved are kept with the run, for reports
+    # written elsewhere.
+    info = RunDir(tmp_path / "run").read_data_info()
+    assert info["precision"] == "mixed_bfloat16" and info["xla_onednn"] is True
 
 
 @pytest.mark.slow   # XLA's compile alone is ~30 s here

@@ -136,7 +136,7 @@ def train_on_kitti_root(cfg: Config, data_root: str | os.PathLike, split: str | 
             # what it trained at, since reports may be written elsewhere.
             "precision": trainer.precision,
             # Likewise whether XLA computed the step's convolutions with oneDNN.
-            "xla_onednn": trainer.train_step.xla_onednn}
+            "xla_onednn": trainer.xla_onednn}
     if trainer.role.is_chief:
         RunDir(trainer.run_dir).write_data_info(info)
     return trainer.fit(resume=resume, progress=progress, log_fn=log_fn)

@@ -144,6 +144,8 @@ class Trainer:
                                     cluster.checkpoint_dir(self.run_dir, self.role),
                                     cfg.train.keep_checkpoints, report=_warn)
         self.train_step = TrainStep(self.model, self.optimizers, cfg, self.strategy)
+        # Whether XLA runs the step's convolutions as oneDNN calls (None without XLA).
+        self.xla_onednn = self.train_step.xla_onednn
         self.eval_step = make_eval_step(self.model, cfg)
         self.metrics_path = self.run.metrics
         self.val_path = self.run.val_metrics
