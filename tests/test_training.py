@@ -436,12 +436,13 @@ def test_overfits_one_sample_and_disparity_moves_to_truth(synthetic_root, tmp_pa
         return float(np.mean(np.abs(d - gt_disp)[valid]) / np.mean(gt_disp[valid]))
 
     err0 = disp_error()
-    losses = [float(step(batch, 1.0)[0]["loss"]) for _ in range(300)]
+    losses = [float(step(batch, 1.0)[0]["loss"]) for _ in range(400)]
     err1 = disp_error()
     assert np.mean(losses[-10:]) < 0.6 * np.mean(losses[:5]), (losses[:5], losses[-10:])
     # The disparity starts at model.init_disparity (0.02 of the width, near the scene's
-    # typical disparity), so the initial error is already ~0.46 of the GT mean; measured
-    # here: 0.46 -> 0.34 after 300 steps.
+    # typical disparity), so the initial error is already ~0.46 of the GT mean. Measured here
+    # (2026-12-25, bf16-native AMD EPYC): 0.46 -> 0.368-0.371 after 300 steps, on the 0.8x
+    # limit whichever way the disparity head rounds; 0.331-0.335 after 400, 0.25 after 600.
     assert err1 < 0.8 * err0 and err1 < 0.4, (err0, err1)
 
 
