@@ -78,8 +78,9 @@ def set_xla_kernels(mode: str) -> bool:
     into ``XLA_FLAGS`` is kept and reported."""
     flags = os.environ.get("XLA_FLAGS", "")
     for word in flags.split():
-        if word.split("=", 1)[0] == XLA_ONEDNN_FLAG:
-            return word.split("=", 1)[-1].lower() in ("true", "1", XLA_ONEDNN_FLAG)
+        name, _, value = word.partition("=")
+        if name == XLA_ONEDNN_FLAG:
+            return value.lower() in ("", "true", "1")     # a bare flag means true
     on = resolve_xla_kernels(mode)
     os.environ["XLA_FLAGS"] = f"{flags} {XLA_ONEDNN_FLAG}={str(on).lower()}".strip()
     return on
