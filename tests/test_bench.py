@@ -3,6 +3,9 @@ tools and the README rely on (toy sizes: the figures themselves are not checked)
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 
 import pytest
 
@@ -205,3 +208,28 @@ def test_profiled_op_times_sees_the_ops_of_a_traced_function(tmp_path):
     assert matmuls and all(t > 0 for t in matmuls), dict(times)
     with pytest.raises(FileNotFoundError, match=str(tmp_path)):
         op_times(str(tmp_path))
+
+
+def test_xla_thunk_times_see_the_thunks_of_a_compiled_function():
+    """With XLA's trace events on (a fresh interpreter: XLA reads its flags once), the
+    thunks of a compiled function are timed by their HLO names (its fusions among them),
+    and nothing else is (no TensorFlow or runtime event names, which hold capitals, spaces
+    or colons)."""
+    script = (
+        "import os\n"
+        "os.environ['XLA_FLAGS'] = '--xla_cpu_enable_xprof_traceme=true'\n"
+        "import tensorflow as tf\n"
+        "from st_monodepth.bench.profile import profiled_op_times, xla_thunk_times\n"
+        "a = tf.random.stateless_normal([256, 256], seed=[1, 2])\n"
+        "fn = tf.function(lambda: tf.nn.relu(tf.matmul(a, a)) + 1.0, jit_compile=True)\n"
+        "fn()\n"
+        "times = profiled_op_times(lambda: fn().numpy(), 2, reader=xla_thunk_times)\n"
+        "assert times and all(t > 0 for t in times.values()), dict(times)\n"
+        "assert any('fusion' in n for n in times), dict(times)\n"
+        "assert all(n == n.lower() and ' ' not in n and ':' not in n for n in times)\n"
+        "print('ok', sorted(times))\n")
+    env = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3"}
+    env.pop("XLA_FLAGS", None)
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
+                         timeout=180)
+    assert out.returncode == 0 and out.stdout.startswith("ok"), out.stderr[-2000:]
