@@ -39,7 +39,7 @@ Forward + backward on 8 maps, 3x3 to 2 outputs, AMD EPYC (AVX2), median of 15:
 
 Hence the limit of 16 input channels. ``convolutions_only`` turns this off too, so the
 export graphs and the FLOP counts see the plain convolution. Graphs that run oneDNN's kernels
-(:func:`st_monodepth.layers.runs_onednn_kernels`) do not use column groups either: there the plain convolution is
+(:func:`st_monodepth.runtime.runs_onednn_kernels`) do not use column groups either: there the plain convolution is
 the faster one. On a bf16-native AMD EPYC with oneDNN on, the paper size's 256x512 16->2
 layer took 26.9 against 108.5 ms forward + backward at batch 4, and one frame's forward
 4.2 against 5.1 ms (``results/inference_overheads``). XLA's graphs (the cpu preset's step)

@@ -73,7 +73,8 @@ from .config import CONV_GRADIENTS, DECONV_FORMULATIONS
 from .convolutions import (COLUMN_GROUP, COLUMN_GROUP_MAX_CHANNELS, COLUMN_GROUP_MAX_FILTERS,
                            MATMUL_MAX_PIXELS, conv2d_column_groups, conv2d_forward_gradients,
                            conv2d_small, flipped_deconv_kernel, phase_taps, same_padding)
-from .runtime import onednn_enabled, xla_compiling
+# Called through the module, so that a test's or a script's stand-in for them is seen here.
+from . import runtime
 
 
 def _check_even(height, width, what: str) -> None:
@@ -198,19 +199,13 @@ class MaskedUnpool(keras.layers.Layer):
         return tf.where(mask, up, tf.zeros([], values.dtype))
 
 
-def runs_onednn_kernels() -> bool:
-    """Whether the graph being traced now runs TensorFlow's oneDNN kernels: oneDNN's ops are on
-    in this process and XLA is not compiling the graph (XLA has convolutions of its own)."""
-    return onednn_enabled() and not xla_compiling()
-
-
 def uses_forward_gradients(gradients: str) -> bool:
     """Whether a layer with ``gradients`` (one of ``CONV_GRADIENTS``) traces its stride-1
     convolutions with :func:`conv2d_forward_gradients` now. "auto": on a CPU-only machine
     whose TensorFlow oneDNN ops are off; never with a GPU, whose own gradient kernels were
     not measured against it (a kernel as large as the image is no GPU convolution's case)."""
     if gradients == "auto":
-        return not onednn_enabled() and not tf.config.list_physical_devices("GPU")
+        return not runtime.onednn_enabled() and not tf.config.list_physical_devices("GPU")
     return gradients == "forward"
 
 
@@ -332,7 +327,7 @@ class Deconv2D(keras.layers.Conv2DTranspose):
     def uses_forward_convs(self) -> bool:
         """What ``call`` traces now: forward convolutions (True) or TensorFlow's transposed one."""
         if self.formulation == "auto":
-            return not runs_onednn_kernels()
+            return not runtime.runs_onednn_kernels()
         return self.formulation == "forward"
 
     def call(self, inputs):
@@ -400,7 +395,7 @@ class SmallMapConv2D(keras.layers.Conv2D):
         """Whether :func:`conv2d_column_groups` computes this call (:mod:`st_monodepth.convolutions`): not in
         graphs that run oneDNN's kernels, whose own convolution to 2 outputs is the faster."""
         kw, c_in = kernel.shape[1], kernel.shape[2]
-        return (self.column_groups and not runs_onednn_kernels()
+        return (self.column_groups and not runtime.runs_onednn_kernels()
                 and tuple(self.strides) == (1, 1)
                 and tuple(self.dilation_rate) == (1, 1)
                 and self.filters <= COLUMN_GROUP_MAX_FILTERS

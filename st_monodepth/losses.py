@@ -35,6 +35,7 @@ import tensorflow as tf
 
 from st_monodepth import geometry
 from st_monodepth.config import LossConfig, TemporalInvalid
+from st_monodepth.runtime import runs_onednn_kernels
 
 __all__ = [
     "SSIM_C1", "SSIM_C2", "ssim", "photometric_error", "masked_mean", "image_pyramid",
@@ -65,8 +66,34 @@ def _merge_columns(images: tf.Tensor) -> tf.Tensor:
 
 
 def _box3_valid(padded, c: int):
-    """Mean of the 3x3 pixel windows of ``[N, H+2, (W+2)*C]`` -> ``[N, H, W*C]``, as two
-    separable sums of shifted slices (about 3x faster forward+backward than ``avg_pool2d``).
+    """Mean of the 3x3 pixel windows of ``[N, H+2, (W+2)*C]`` -> ``[N, H, W*C]``: one depthwise
+    convolution in graphs that run TensorFlow's oneDNN kernels, else shifted slices
+    (:func:`_box3_valid_slices`).
+
+    oneDNN's depthwise convolution reads the map once where the slices copy it six times:
+    forward + backward of one mean over a paper-size stereo batch (8 x 258 x 514 x 3) took 15.1
+    against 20.4 ms for the slices and 48.3 ms for ``avg_pool2d`` (bf16-native AMD EPYC,
+    float32, ``results/ssim_box_filter``). Under XLA the slices stay: they were measured there,
+    and they keep the cpu preset's rounding.
+    """
+    if runs_onednn_kernels():
+        return _box3_valid_depthwise(padded, c)
+    return _box3_valid_slices(padded, c)
+
+
+def _box3_valid_depthwise(padded, c: int):
+    """:func:`_box3_valid` as one ``[3, 3, C, 1]`` depthwise convolution of the map viewed as
+    ``[N, H+2, W+2, C]``; autodiff's gradient is oneDNN's depthwise input gradient."""
+    shape = tf.shape(padded)
+    images = tf.reshape(padded, tf.stack([shape[0], shape[1], -1, c]))
+    kernel = tf.fill([3, 3, c, 1], tf.constant(1.0 / 9.0, padded.dtype))
+    means = tf.nn.depthwise_conv2d(images, kernel, [1, 1, 1, 1], "VALID")
+    return tf.reshape(means, tf.stack([shape[0], shape[1] - 2, -1]))
+
+
+def _box3_valid_slices(padded, c: int):
+    """:func:`_box3_valid` as two separable sums of shifted slices (about 3x faster
+    forward+backward than ``avg_pool2d`` without oneDNN).
 
     Hand-written gradient: the adjoint of a valid 3x3 mean is the same mean over the gradient
     zero-padded by two. Autodiff would pad the upstream gradient once per slice (six

@@ -99,6 +99,13 @@ def xla_compiling() -> bool:
         return False
 
 
+
+def runs_onednn_kernels() -> bool:
+    """Whether the graph being traced now runs TensorFlow's oneDNN kernels: oneDNN's ops are on
+    in this process and XLA is not compiling the graph (XLA has convolutions of its own)."""
+    return onednn_enabled() and not xla_compiling()
+
+
 def native_bf16(flags: set[str] | None = None) -> tuple[bool, str]:
     """``(supported, reason)``: does this machine compute bfloat16 natively?"""
     for gpu in tf.config.list_physical_devices("GPU"):

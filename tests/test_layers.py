@@ -9,6 +9,7 @@ import pytest
 import tensorflow as tf
 import keras
 
+from st_monodepth import runtime
 from st_monodepth.bench.steps import count_graph_flops
 from st_monodepth.convolutions import MATMUL_MAX_PIXELS, flipped_deconv_kernel, same_padding
 from st_monodepth.layers import (Deconv2D, GradientScale, MaskedUnpool, MaxPoolMask,
@@ -351,8 +352,7 @@ def _op_types(layer) -> set[str]:
 @pytest.mark.parametrize("onednn,expected", [(True, "Conv2DBackpropInput"), (False, "Conv2D")])
 def test_deconv2d_auto_runs_the_transposed_op_only_where_onednn_is_on(monkeypatch, onednn,
                                                                        expected):
-    import st_monodepth.layers as layers_module
-    monkeypatch.setattr(layers_module, "onednn_enabled", lambda: onednn)
+    monkeypatch.setattr(runtime, "onednn_enabled", lambda: onednn)
     for strides in (1, 2):
         layer = Deconv2D(4, 3, strides=strides)
         assert layer.formulation == "auto" and layer.uses_forward_convs() is not onednn
@@ -368,8 +368,7 @@ def test_deconv2d_auto_runs_forward_convolutions_where_xla_compiles_even_with_on
         monkeypatch, strides):
     """XLA never runs oneDNN's kernels, and its CPU backend computes a stride-2 transposed
     convolution (an input-dilated one) with a naive loop."""
-    import st_monodepth.layers as layers_module
-    monkeypatch.setattr(layers_module, "onednn_enabled", lambda: True)
+    monkeypatch.setattr(runtime, "onednn_enabled", lambda: True)
     layer = Deconv2D(4, 3, strides=strides)
     fn = tf.function(lambda x: layer(x), jit_compile=True)
     graph = fn.get_concrete_function(tf.TensorSpec([1, 4, 6, 3], tf.float32)).graph
@@ -531,8 +530,7 @@ def test_small_map_conv_runs_two_output_layers_on_column_groups(monkeypatch, jit
     """Where it applies (stride 1, <= 2 outputs, <= 16 inputs, width a multiple of 4, no
     oneDNN kernels) the layer equals Keras' Conv2D, under XLA too; elsewhere, and inside
     convolutions_only, it is Keras' convolution."""
-    import st_monodepth.layers as layers_module
-    monkeypatch.setattr(layers_module, "onednn_enabled", lambda: False)
+    monkeypatch.setattr(runtime, "onednn_enabled", lambda: False)
     def twin(filters, c_in, **kwargs):
         ref = keras.layers.Conv2D(filters, 3, padding="same", **kwargs)
         new = SmallMapConv2D(filters, 3, padding="same", **kwargs)
@@ -564,8 +562,7 @@ def test_small_map_conv_runs_two_output_layers_on_column_groups(monkeypatch, jit
 def test_column_groups_only_where_onednn_kernels_do_not_run(monkeypatch):
     """With oneDNN's ops on, a graph TensorFlow runs convolves the 2-output layer plainly
     (oneDNN's convolution is the faster there); one XLA compiles keeps the column groups."""
-    import st_monodepth.layers as layers_module
-    monkeypatch.setattr(layers_module, "onednn_enabled", lambda: True)
+    monkeypatch.setattr(runtime, "onednn_enabled", lambda: True)
     layer = SmallMapConv2D(2, 3, padding="same")
     layer.build((None, None, None, 8))
     x = tf.zeros([1, 6, 16, 8])
@@ -581,7 +578,7 @@ def test_column_groups_only_where_onednn_kernels_do_not_run(monkeypatch):
             tf.TensorSpec(x.shape, tf.float32))
     assert seen == {False: False, True: True}
     assert not layer._on_column_groups(x, layer.kernel, pads)       # eagerly: oneDNN's kernels
-    monkeypatch.setattr(layers_module, "onednn_enabled", lambda: False)
+    monkeypatch.setattr(runtime, "onednn_enabled", lambda: False)
     assert layer._on_column_groups(x, layer.kernel, pads)
 
 
@@ -624,9 +621,8 @@ def test_gradient_scale_rejects_a_negative_scale_and_round_trips():
     lambda g: Deconv2D(4, 3, strides=1, formulation="forward", gradients=g),
     lambda g: Deconv2D(4, 3, strides=2, formulation="forward", gradients=g)])
 def test_forward_gradients_trace_no_backprop_kernels(monkeypatch, make):
-    import st_monodepth.layers as layers_module
     # Column groups run only where oneDNN's kernels do not (the second case).
-    monkeypatch.setattr(layers_module, "onednn_enabled", lambda: False)
+    monkeypatch.setattr(runtime, "onednn_enabled", lambda: False)
     backprop = {"Conv2DBackpropInput", "Conv2DBackpropFilter"}
     assert not backprop & _op_types_for(make("forward"), [2, 8, 16, 3])
     assert backprop <= _op_types_for(make("tensorflow"), [2, 8, 16, 3])
@@ -642,7 +638,7 @@ def test_strided_convolutions_keep_tensorflows_gradients():
 def test_auto_gradients_are_forward_convolutions_only_on_cpus_without_onednn(monkeypatch,
                                                                             onednn):
     import st_monodepth.layers as layers_module
-    monkeypatch.setattr(layers_module, "onednn_enabled", lambda: onednn)
+    monkeypatch.setattr(runtime, "onednn_enabled", lambda: onednn)
     layer = SmallMapConv2D(4, 3, padding="same")
     assert layer.gradients == "auto"
     assert ("Conv2DBackpropFilter" in _op_types_for(layer, [2, 8, 16, 3])) is onednn

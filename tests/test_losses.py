@@ -54,6 +54,44 @@ def test_ssim_gradient_matches_finite_differences():
     np.testing.assert_allclose(theory[0], numeric[0], atol=1e-6)
 
 
+@pytest.mark.parametrize("dtype", [tf.float32, tf.float64])
+def test_box_means_as_slices_and_as_a_depthwise_convolution_agree(dtype):
+    """SSIM's 3x3 means have two forms (slices; oneDNN's depthwise convolution): the same
+    values and the same gradient, on the merged [N, H+2, (W+2)*C] view."""
+    rng = np.random.default_rng(3)
+    c = 3
+    padded = tf.constant(rng.random((2, 7, 9 * c)), dtype)
+    weights = tf.constant(rng.normal(size=(2, 5, 7 * c)), dtype)
+
+    def value_and_grad(box):
+        with tf.GradientTape() as tape:
+            tape.watch(padded)
+            means = box(padded, c)
+            total = tf.reduce_sum(means * weights)
+        return means.numpy(), tape.gradient(total, padded).numpy()
+
+    slices = value_and_grad(losses._box3_valid_slices)
+    depthwise = value_and_grad(losses._box3_valid_depthwise)
+    tol = 1e-6 if dtype == tf.float32 else 1e-12
+    for a, b in zip(depthwise, slices):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(a, b, atol=tol)
+
+
+@pytest.mark.parametrize("onednn,jit,expected", [(True, False, "DepthwiseConv2dNative"),
+                                                 (False, False, "StridedSlice"),
+                                                 (True, True, "StridedSlice")])
+def test_box_means_pick_the_depthwise_convolution_only_on_onednns_kernels(
+        monkeypatch, onednn, jit, expected):
+    from st_monodepth import runtime
+    monkeypatch.setattr(runtime, "onednn_enabled", lambda: onednn)
+    fn = tf.function(lambda p: losses._box3_valid(p, 1), jit_compile=jit)
+    ops = {op.type for op in fn.get_concrete_function(
+        tf.TensorSpec([1, 4, 4], tf.float32)).graph.get_operations()}
+    assert expected in ops
+    assert ("DepthwiseConv2dNative" in ops) == (expected == "DepthwiseConv2dNative")
+
+
 @pytest.mark.parametrize("jit", [False, True])
 @pytest.mark.parametrize("size", [(2, 2, 3), (3, 2, 1), (2, 5, 2)])
 def test_ssim_smallest_sizes_and_xla_match_numpy(size, jit):

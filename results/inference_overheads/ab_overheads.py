@@ -12,7 +12,7 @@
 """
 import argparse, contextlib, json, statistics, tempfile
 import numpy as np, tensorflow as tf
-from st_monodepth import export, layers
+from st_monodepth import export, layers, runtime
 from st_monodepth.accounting import forward_gflops
 from st_monodepth.bench.steps import (FAKE_BASELINE_M, _train_setup, ceiling_conv,
                                       counted_step_gflops, fake_intrinsics, measure_ceiling,
@@ -26,11 +26,11 @@ on_column_groups = layers.SmallMapConv2D._on_column_groups
 
 def groups_as_before(self, *args):
     """The rule before: column groups wherever the layer's shape allows, oneDNN or not."""
-    saved, layers.runs_onednn_kernels = layers.runs_onednn_kernels, lambda: False
+    saved, runtime.runs_onednn_kernels = runtime.runs_onednn_kernels, lambda: False
     try:
         return on_column_groups(self, *args)
     finally:
-        layers.runs_onednn_kernels = saved
+        runtime.runs_onednn_kernels = saved
 
 
 @contextlib.contextmanager
