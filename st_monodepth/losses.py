@@ -71,10 +71,10 @@ def _box3_valid(padded, c: int):
     (:func:`_box3_valid_slices`).
 
     oneDNN's depthwise convolution reads the map once where the slices copy it six times:
-    forward + backward of one mean over a paper-size stereo batch (8 x 258 x 514 x 3) took 15.1
-    against 20.4 ms for the slices and 48.3 ms for ``avg_pool2d`` (bf16-native AMD EPYC,
-    float32, ``results/ssim_box_filter``). Under XLA the slices stay: they were measured there,
-    and they keep the cpu preset's rounding.
+    forward + backward of one mean over a paper-size stereo batch (8 x 258 x 514 x 3) took 11.0
+    against 19.1 ms for the slices and 44.2 ms for ``avg_pool2d`` (bf16-native AMD EPYC,
+    float32, ``results/ssim_box_filter``), and the paper step 1.069x less time. Under XLA the
+    slices stay: they were measured there, and they keep the cpu preset's rounding.
     """
     if runs_onednn_kernels():
         return _box3_valid_depthwise(padded, c)
@@ -92,8 +92,8 @@ def _box3_valid_depthwise(padded, c: int):
 
 
 def _box3_valid_slices(padded, c: int):
-    """:func:`_box3_valid` as two separable sums of shifted slices (about 3x faster
-    forward+backward than ``avg_pool2d`` without oneDNN).
+    """:func:`_box3_valid` as two separable sums of shifted slices (faster forward+backward
+    than ``avg_pool2d``, above).
 
     Hand-written gradient: the adjoint of a valid 3x3 mean is the same mean over the gradient
     zero-padded by two. Autodiff would pad the upstream gradient once per slice (six

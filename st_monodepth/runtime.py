@@ -99,7 +99,6 @@ def xla_compiling() -> bool:
         return False
 
 
-
 def runs_onednn_kernels() -> bool:
     """Whether the graph being traced now runs TensorFlow's oneDNN kernels: oneDNN's ops are on
     in this process and XLA is not compiling the graph (XLA has convolutions of its own)."""
