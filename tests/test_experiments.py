@@ -172,6 +172,18 @@ def test_ensure_synthetic_generates_once_and_reuses(tmp_path):
     assert not (tmp_path / "synthetic_cpu.partial").exists()
 
 
+def test_a_dataset_older_than_a_generator_field_matches_that_field_at_its_default(tmp_path):
+    from st_monodepth.data.synthetic import SyntheticConfig
+    cfg = SyntheticConfig(drives=2, frames=3, height=16, width=32, test_drives=1,
+                          val_drives=0, velodyne="none", supersample=1)
+    out = C.ensure_synthetic("cpu", tmp_path, cfg, log=None)
+    meta = json.loads((out / "meta.json").read_text())
+    del meta["config"]["speed_variation"]                 # as written before the field existed
+    (out / "meta.json").write_text(json.dumps(meta))
+    assert C.synthetic_matches(out, cfg)
+    assert not C.synthetic_matches(out, SyntheticConfig(**{**cfg.to_dict(), "speed_variation": 0.3}))
+
+
 def test_epoch_stats_and_crossing():
     loss_curves = script("loss_curves")
     recs = [{"step": s, "loss": float(10 - s), "time_s": 1.0 * s} for s in range(1, 9)]

@@ -18,6 +18,7 @@ KITTI odometry root (``sequences/NN/image_2``, ``poses/NN.txt``) for Table II.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -72,7 +73,12 @@ def synthetic_matches(directory: str | os.PathLike, cfg) -> bool:
     except (OSError, ValueError):
         return False
     want = synthetic_identity(resolve_config(cfg).to_dict())
-    return synthetic_identity(meta.get("config", {})) == want
+    have = synthetic_identity(meta.get("config", {}))
+    # A field the generator gained later is absent from older datasets; at its default it
+    # generates what they hold, so it does not make them stale.
+    defaults = {f.name: f.default for f in dataclasses.fields(cfg)}
+    have.update({k: defaults[k] for k in want.keys() - have.keys() if want[k] == defaults.get(k)})
+    return have == want
 
 
 def ensure_synthetic(scale: str = "cpu", root: str | os.PathLike = "data", cfg=None,

@@ -28,7 +28,8 @@ class SyntheticConfig:
     Units: pixels at the output resolution for fx, fy, cx, cy (``None`` = KITTI's values
     scaled to ``width`` x ``height`` with the pixel-centre convention); metres for the
     baseline; m/s for ``speed``; radians per frame for ``yaw_rate`` (peak yaw change between
-    consecutive frames); radians for the pitch/roll amplitudes; frames per second for ``fps``.
+    consecutive frames); radians for the pitch/roll amplitudes; frames per second for ``fps``;
+    a fraction of ``speed`` for ``speed_variation``.
     ``None`` motion parameters take the ``profile``'s value (:data:`PROFILES`).
     """
     drives: int = 8
@@ -50,6 +51,9 @@ class SyntheticConfig:
     yaw_rate: float | None = None
     pitch_amp: float | None = None
     roll_amp: float | None = None
+    # Relative amplitude of a slow speed change that does not follow the turns (0: the
+    # profile's steady speed, which drops only in turns).
+    speed_variation: float = 0.0
     fps: float = 10.0
     lighting_jitter: float = 0.0            # std of the per-frame log exposure gain
     supersample: int = 2                    # 1 (none), 2 (tent on a 2x grid), 3 (3x3 box)
@@ -106,6 +110,7 @@ def resolve_config(cfg: SyntheticConfig) -> SyntheticConfig:
         (c.test_stride >= 1 and c.workers >= 1, "test_stride and workers must be >= 1"),
         (0 <= c.png_compression <= 9, "png_compression must be 0..9"),
         (c.lighting_jitter >= 0, "lighting_jitter must be >= 0"),
+        (0 <= c.speed_variation < 1, f"speed_variation must lie in [0, 1), got {c.speed_variation}"),
         (len(c.date) == 10 and c.date[4] == c.date[7] == "_" and c.date.replace("_", "").isdigit(),
          f"date must look like YYYY_MM_DD, got {c.date!r}"),
     ]

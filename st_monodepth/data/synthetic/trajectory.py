@@ -78,8 +78,9 @@ def simulate_trajectory(cfg: SyntheticConfig, n_frames: int, rng: np.random.Gene
     """Smooth motion of the rig for one drive (``cfg`` resolved).
 
     ``drive``: the vehicle follows its path in the right lane; turns have a sin^2 yaw-rate
-    profile peaking at ``cfg.yaw_rate`` rad/frame, the speed drops by up to 40 % in turns, and
-    pitch/roll/height oscillate a little (sums of two sines, 0.3-2.5 Hz). ``handheld``: a
+    profile peaking at ``cfg.yaw_rate`` rad/frame, the speed drops by up to 40 % in turns (and
+    varies by up to ``cfg.speed_variation`` of itself everywhere), and pitch/roll/height
+    oscillate a little (sums of two sines, 0.3-2.5 Hz). ``handheld``: a
     walking camera; the path turns gently (radius >= 10 m) and a panning oscillation supplies
     the yaw rate, with strong pitch/roll at walking frequencies.
     """
@@ -101,6 +102,12 @@ def simulate_trajectory(cfg: SyntheticConfig, n_frames: int, rng: np.random.Gene
         omega[m] += amp * np.sin(np.pi * (t[m] - start) / length) ** 2
     speed = v0 * (1.0 - slow * np.abs(omega) / max(peak, 1e-12)) \
         * (1.0 + 0.03 * np.sin(2 * np.pi * t / rng.uniform(6, 12) + rng.uniform(0, 6.3)))
+    if cfg.speed_variation > 0:
+        # Speed that changes on its own (periods of 6-20 s), not only in turns: with a steady
+        # speed, a pose network's best guess for a straight step is the mean speed, whatever
+        # the images show (results/trajectory_errors).
+        speed = speed * (1.0 + _sines(rng, t, cfg.speed_variation, ((0.05, 0.1), (0.1, 0.17)),
+                                      (0.6, 0.4)))
     if peak > 0:
         omega = np.clip(omega, -speed / MIN_TURN_RADIUS_M, speed / MIN_TURN_RADIUS_M)
 
