@@ -15,8 +15,9 @@ demo) for:
 - ``true_rotation_and_direction``: only the predicted translation lengths remain.
 
 And the error statistics behind them, in the camera frame of the earlier frame (x right,
-z forward; yaw = rotation about y, rad): the translation scale (least squares of predicted
-on true lengths), the mean yaw error on left turns, right turns (|true yaw| > 3 mrad) and
+z forward, y down; yaw = rotation about y, rad, positive when the camera turns towards +x, to
+the right): the translation scale (least squares of predicted on true lengths), the mean yaw
+error on right turns, left turns (|true yaw| > 3 mrad) and
 straight steps (< 1 mrad), and the mean lateral-to-forward ratio t_x / t_z, predicted minus
 true. A principal point off by dx0 px moves the focus of expansion, which the network can
 put back with t_x / t_z = -dx0 / fx; that product is printed beside it.
@@ -50,7 +51,7 @@ def drive_errors(gt: np.ndarray, pred: np.ndarray) -> dict:
     scale = float(np_ @ ng / (ng @ ng))
     yaw_g = Rotation.from_matrix(g[:, :3, :3]).as_rotvec()[:, 1]
     yaw_p = Rotation.from_matrix(p[:, :3, :3]).as_rotvec()[:, 1]
-    left, right = yaw_g > TURN_RAD, yaw_g < -TURN_RAD
+    right, left = yaw_g > TURN_RAD, yaw_g < -TURN_RAD          # y down: +yaw turns right
     straight = np.abs(yaw_g) < STRAIGHT_RAD
 
     def variant(rotation=False, direction=False, rescale=False):
