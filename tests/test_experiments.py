@@ -182,6 +182,8 @@ def test_a_dataset_older_than_a_generator_field_matches_that_field_at_its_defaul
     (out / "meta.json").write_text(json.dumps(meta))
     assert C.synthetic_matches(out, cfg)
     assert not C.synthetic_matches(out, SyntheticConfig(**{**cfg.to_dict(), "speed_variation": 0.3}))
+    # ... and has the same identity, so runs trained on either are the same runs.
+    assert C.synthetic_identity(meta["config"]) == C.synthetic_identity(cfg.to_dict())
 
 
 def test_epoch_stats_and_crossing():

@@ -56,10 +56,19 @@ def default_synthetic(scale: str = "cpu"):
 
 # Fields that do not change the generated content (only how fast it is rendered).
 _SYNTHETIC_NON_CONTENT = ("workers",)
+# Fields the generator gained after datasets had been written. At their default they generate
+# what it wrote before, so there they stay out of a dataset's identity: an older dataset,
+# whose meta.json lacks them, and a new one of the same content then match (and keep their
+# training runs).
+_SYNTHETIC_ADDED_LATER = ("speed_variation",)
 
 
 def synthetic_identity(config_dict: dict) -> dict:
-    return {k: v for k, v in config_dict.items() if k not in _SYNTHETIC_NON_CONTENT}
+    from st_monodepth.data.synthetic import SyntheticConfig
+    at_default = {f.name: f.default for f in dataclasses.fields(SyntheticConfig)
+                  if f.name in _SYNTHETIC_ADDED_LATER}
+    return {k: v for k, v in config_dict.items()
+            if k not in _SYNTHETIC_NON_CONTENT and not (k in at_default and v == at_default[k])}
 
 
 def synthetic_matches(directory: str | os.PathLike, cfg) -> bool:
@@ -73,12 +82,7 @@ def synthetic_matches(directory: str | os.PathLike, cfg) -> bool:
     except (OSError, ValueError):
         return False
     want = synthetic_identity(resolve_config(cfg).to_dict())
-    have = synthetic_identity(meta.get("config", {}))
-    # A field the generator gained later is absent from older datasets; at its default it
-    # generates what they hold, so it does not make them stale.
-    defaults = {f.name: f.default for f in dataclasses.fields(cfg)}
-    have.update({k: defaults[k] for k in want.keys() - have.keys() if want[k] == defaults.get(k)})
-    return have == want
+    return synthetic_identity(meta.get("config", {})) == want
 
 
 def ensure_synthetic(scale: str = "cpu", root: str | os.PathLike = "data", cfg=None,
