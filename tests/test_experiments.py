@@ -173,7 +173,7 @@ def test_ensure_synthetic_generates_once_and_reuses(tmp_path):
 
 
 def test_a_dataset_older_than_a_generator_field_matches_that_field_at_its_default(tmp_path):
-    from st_monodepth.data.synthetic import SyntheticConfig
+    from st_monodepth.data.synthetic import SyntheticConfig, resolve_config
     cfg = SyntheticConfig(drives=2, frames=3, height=16, width=32, test_drives=1,
                           val_drives=0, velodyne="none", supersample=1)
     out = C.ensure_synthetic("cpu", tmp_path, cfg, log=None)
@@ -181,9 +181,11 @@ def test_a_dataset_older_than_a_generator_field_matches_that_field_at_its_defaul
     del meta["config"]["speed_variation"]                 # as written before the field existed
     (out / "meta.json").write_text(json.dumps(meta))
     assert C.synthetic_matches(out, cfg)
-    assert not C.synthetic_matches(out, SyntheticConfig(**{**cfg.to_dict(), "speed_variation": 0.3}))
+    varied = SyntheticConfig(**{**cfg.to_dict(), "speed_variation": 0.3})
+    assert not C.synthetic_matches(out, varied)
     # ... and has the same identity, so runs trained on either are the same runs.
-    assert C.synthetic_identity(meta["config"]) == C.synthetic_identity(cfg.to_dict())
+    new = C.synthetic_identity(resolve_config(cfg).to_dict())
+    assert C.synthetic_identity(meta["config"]) == new
 
 
 def test_epoch_stats_and_crossing():
