@@ -13,10 +13,10 @@ import keras
 import numpy as np
 import tensorflow as tf
 
-from st_monodepth.data import kitti
-from st_monodepth.data.pipeline import resize_image
-from st_monodepth.evaluation.trajectory import relative_poses_from_absolute
 from st_monodepth.training.runs import load_trained_model
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from feature_probe import drives  # noqa: E402
 
 RIDGE = (1e-2, 1e-1, 1e0, 1e1, 1e2)
 BATCH = 32
@@ -27,12 +27,7 @@ def level_features(net, root: Path, split: str, height: int, width: int, levels)
     blocks = keras.Model(depth_net.inputs,
                          [depth_net.get_layer(f"block{k}_relu").output for k in levels])
     feats, true = {k: [] for k in levels}, []
-    entries = kitti.read_split(root / "splits" / split)
-    for date, drive in sorted({(e.date, e.drive) for e in entries}):
-        poses = kitti.read_poses(root / "gt" / drive / "poses.txt")
-        frames = np.stack([resize_image(kitti.read_image(
-            kitti.image_path(root / "raw", date, drive, 2, i)), width, height)
-            for i in range(len(poses))]).astype(np.float32) / 255.0
+    for frames, steps in drives(root, split, height, width):
         per_frame = {k: [] for k in levels}
         for i in range(0, len(frames), BATCH):
             for k, out in zip(levels, blocks(tf.constant(frames[i:i + BATCH]))):
@@ -40,8 +35,7 @@ def level_features(net, root: Path, split: str, height: int, width: int, levels)
         for k in levels:
             f = np.concatenate(per_frame[k])
             feats[k].append(np.concatenate([f[1:], f[1:] - f[:-1]], axis=1))
-        rel = relative_poses_from_absolute(poses, "cur_to_prev")
-        true.append(np.linalg.norm(rel[:, :3, 3], axis=1))
+        true.append(steps)
     return {k: np.concatenate(v) for k, v in feats.items()}, np.concatenate(true)
 
 

@@ -33,15 +33,23 @@ def features(net, height, width):
     return motion, pair, keras.Model(inp, x)
 
 
-def pairs(nets, root: Path, split: str, height: int, width: int):
-    motion, pair, hidden = nets
-    out = {"pair": [], "hidden": [], "own": [], "true": []}
+def drives(root: Path, split: str, height: int, width: int):
+    """Per drive of ``split``: its left frames at ``width`` x ``height`` (float 0..1,
+    ``[F, h, w, 3]``) and the true length of each step t-1 -> t (m, ``[F - 1]``)."""
     entries = kitti.read_split(root / "splits" / split)
     for date, drive in sorted({(e.date, e.drive) for e in entries}):
         poses = kitti.read_poses(root / "gt" / drive / "poses.txt")
         frames = np.stack([resize_image(kitti.read_image(
             kitti.image_path(root / "raw", date, drive, 2, i)), width, height)
             for i in range(len(poses))]).astype(np.float32) / 255.0
+        rel = relative_poses_from_absolute(poses, "cur_to_prev")
+        yield frames, np.linalg.norm(rel[:, :3, 3], axis=1)
+
+
+def pairs(nets, root: Path, split: str, height: int, width: int):
+    motion, pair, hidden = nets
+    out = {"pair": [], "hidden": [], "own": [], "true": []}
+    for frames, steps in drives(root, split, height, width):
         for i in range(0, len(frames) - 1, BATCH):
             cur = tf.constant(frames[i + 1:i + 1 + BATCH])
             prev = tf.constant(frames[i:i + len(cur)])
@@ -49,8 +57,7 @@ def pairs(nets, root: Path, split: str, height: int, width: int):
             out["pair"].append(f)
             out["hidden"].append(hidden(f).numpy())
             out["own"].append(np.linalg.norm(motion([cur, prev])["translation"].numpy(), axis=1))
-        rel = relative_poses_from_absolute(poses, "cur_to_prev")
-        out["true"].append(np.linalg.norm(rel[:, :3, 3], axis=1))
+        out["true"].append(steps)
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
