@@ -178,7 +178,8 @@ def test_a_dataset_older_than_a_generator_field_matches_that_field_at_its_defaul
                           val_drives=0, velodyne="none", supersample=1)
     out = C.ensure_synthetic("cpu", tmp_path, cfg, log=None)
     meta = json.loads((out / "meta.json").read_text())
-    del meta["config"]["speed_variation"]                 # as written before the field existed
+    for key in ("speed_variation", "turn_slowdown"):      # as written before they existed
+        del meta["config"][key]
     (out / "meta.json").write_text(json.dumps(meta))
     assert C.synthetic_matches(out, cfg)
     varied = SyntheticConfig(**{**cfg.to_dict(), "speed_variation": 0.3})

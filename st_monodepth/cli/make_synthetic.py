@@ -54,6 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--speed-variation", type=float, default=d.speed_variation,
                    help="relative amplitude of slow speed changes independent of the turns "
                         "(0 = steady speed, slower only in turns)")
+    g.add_argument("--turn-slowdown", type=float, default=d.turn_slowdown,
+                   help="drive profile: how much slower at a turn's peak, a fraction of --speed")
     g.add_argument("--fps", type=float, default=d.fps, help="frames per second")
     g.add_argument("--lighting-jitter", type=float, default=d.lighting_jitter,
                    help="std of the per-frame log exposure gain (0 = constant lighting)")
@@ -74,7 +76,7 @@ def config_from_args(a: argparse.Namespace) -> SyntheticConfig:
         cy=a.cy, baseline=a.baseline, seed=a.seed, date=a.date, test_drives=a.test_drives,
         val_drives=a.val_drives, odometry_sequences=a.odometry_sequences, profile=a.profile,
         speed=a.speed, yaw_rate=a.yaw_rate, pitch_amp=a.pitch_amp, roll_amp=a.roll_amp,
-        speed_variation=a.speed_variation, fps=a.fps,
+        speed_variation=a.speed_variation, turn_slowdown=a.turn_slowdown, fps=a.fps,
         lighting_jitter=a.lighting_jitter, supersample=a.supersample, velodyne=a.velodyne,
         lidar_hfov_deg=a.lidar_hfov, lidar_azimuth_res_deg=a.lidar_azimuth_res, test_stride=a.test_stride,
         workers=a.workers, png_compression=a.png_compression)

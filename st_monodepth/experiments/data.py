@@ -60,7 +60,7 @@ _SYNTHETIC_NON_CONTENT = ("workers",)
 # what it wrote before, so there they stay out of a dataset's identity: an older dataset,
 # whose meta.json lacks them, and a new one of the same content then match (and keep their
 # training runs).
-_SYNTHETIC_ADDED_LATER = ("speed_variation",)
+_SYNTHETIC_ADDED_LATER = ("speed_variation", "turn_slowdown")
 
 
 def synthetic_identity(config_dict: dict) -> dict:

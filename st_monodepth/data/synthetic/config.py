@@ -29,7 +29,7 @@ class SyntheticConfig:
     scaled to ``width`` x ``height`` with the pixel-centre convention); metres for the
     baseline; m/s for ``speed``; radians per frame for ``yaw_rate`` (peak yaw change between
     consecutive frames); radians for the pitch/roll amplitudes; frames per second for ``fps``;
-    a fraction of ``speed`` for ``speed_variation``.
+    a fraction of ``speed`` for ``speed_variation`` and ``turn_slowdown``.
     ``None`` motion parameters take the ``profile``'s value (:data:`PROFILES`).
     """
     drives: int = 8
@@ -54,6 +54,8 @@ class SyntheticConfig:
     # Relative amplitude of a slow speed change that does not follow the turns (0: the
     # profile's steady speed, which drops only in turns).
     speed_variation: float = 0.0
+    # How much slower the drive profile is at a turn's peak yaw rate, a fraction of speed.
+    turn_slowdown: float = 0.4
     fps: float = 10.0
     lighting_jitter: float = 0.0            # std of the per-frame log exposure gain
     supersample: int = 2                    # 1 (none), 2 (tent on a 2x grid), 3 (3x3 box)
@@ -111,6 +113,7 @@ def resolve_config(cfg: SyntheticConfig) -> SyntheticConfig:
         (0 <= c.png_compression <= 9, "png_compression must be 0..9"),
         (c.lighting_jitter >= 0, "lighting_jitter must be >= 0"),
         (0 <= c.speed_variation < 1, f"speed_variation must lie in [0, 1), got {c.speed_variation}"),
+        (0 <= c.turn_slowdown < 1, f"turn_slowdown must lie in [0, 1), got {c.turn_slowdown}"),
         (len(c.date) == 10 and c.date[4] == c.date[7] == "_" and c.date.replace("_", "").isdigit(),
          f"date must look like YYYY_MM_DD, got {c.date!r}"),
     ]

@@ -78,9 +78,10 @@ def simulate_trajectory(cfg: SyntheticConfig, n_frames: int, rng: np.random.Gene
     """Smooth motion of the rig for one drive (``cfg`` resolved).
 
     ``drive``: the vehicle follows its path in the right lane; turns have a sin^2 yaw-rate
-    profile peaking at ``cfg.yaw_rate`` rad/frame, the speed drops by up to 40 % in turns (and
-    varies by up to ``cfg.speed_variation`` of itself everywhere), and pitch/roll/height
-    oscillate a little (sums of two sines, 0.3-2.5 Hz). ``handheld``: a walking camera; the
+    profile peaking at ``cfg.yaw_rate`` rad/frame, the speed drops by up to
+    ``cfg.turn_slowdown`` (40 %) in turns (and varies by up to ``cfg.speed_variation`` of
+    itself everywhere), and pitch/roll/height oscillate a little (sums of two sines,
+    0.3-2.5 Hz). ``handheld``: a walking camera; the
     path turns gently (radius >= 10 m) and a panning oscillation supplies the yaw rate, with
     strong pitch/roll at walking frequencies.
     """
@@ -93,7 +94,7 @@ def simulate_trajectory(cfg: SyntheticConfig, n_frames: int, rng: np.random.Gene
 
     # Path yaw rate (rad/s), limited so that the turn radius stays >= MIN_TURN_RADIUS_M.
     want = cfg.yaw_rate * fps
-    slow = 0.4 if not handheld else 0.0
+    slow = cfg.turn_slowdown if not handheld else 0.0
     v_turn = v0 * (1.0 - slow)
     peak = min(want if not handheld else 0.5 * want, v_turn / MIN_TURN_RADIUS_M)
     omega = np.zeros_like(t)
