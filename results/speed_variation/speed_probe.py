@@ -5,8 +5,10 @@ odometry drives it was not trained on:
 
 Each ``DATA_ROOT`` is a synthetic dataset (``odometry/`` inside), each ``RUN_DIR`` an
 ``experiments/demo.py --out`` folder (its ``model/`` SavedModel). Per run, dataset and drive:
-t_ate (SE(3)-aligned, no scale, as the demo) and the translation scale, the least-squares
-factor of predicted on true step lengths. A network that measures the motion keeps the scale
+t_ate (SE(3)-aligned, no scale, as the demo), the translation scale (the least-squares
+factor of predicted on true step lengths) and the mean yaw error on right turns, left turns
+and straight steps (``results/trajectory_errors/decompose.py``; files written before
+2026-12-25 14:40 UTC have the first two only). A network that measures the motion keeps the scale
 near 1 at every speed; one that learned the training drives' mean speed gives
 ``mean speed / true speed``.
 
@@ -36,9 +38,12 @@ def probe(run: Path, roots: list[Path]) -> dict:
         seqs = sorted(p.name for p in (odom / "sequences").iterdir())
         with tempfile.TemporaryDirectory() as tmp:     # evaluate_odometry keeps the poses then
             res = protocols.evaluate_odometry(predictor, odom, seqs, out_dir=tmp)
-        out[root.name] = {s: {"t_ate": round(float(res[s]["t_ate"]), 3),
-                              "translation_scale": drive_errors(res[s]["_gt"], res[s]["_pred"])
-                              ["translation_scale"]} for s in seqs}
+        out[root.name] = {}
+        for s in seqs:
+            e = drive_errors(res[s]["_gt"], res[s]["_pred"])
+            out[root.name][s] = {"t_ate": round(float(res[s]["t_ate"]), 3),
+                                 **{k: e[k] for k in ("translation_scale", "yaw_error_mrad",
+                                                      "steps")}}
     return out
 
 
