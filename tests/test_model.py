@@ -231,6 +231,21 @@ def test_normalized_difference_reads_both_codes_and_their_normalised_difference(
     # A code of ~1e-3 (as the cpu preset's bottleneck shrank to) is normalised, not left small.
     np.testing.assert_allclose(norm(1e-3 * a).numpy().std(-1), 1.0, rtol=1e-4)
     assert norm.epsilon == pair.norm.epsilon == 1e-10
+
+
+def test_normalized_difference_stays_float32_under_mixed_bfloat16(bfloat16_policy):
+    """bfloat16 would round a 1e-4 difference of two codes away; the layer keeps float32."""
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(3, 40)).astype(np.float32)
+    b = a + 1e-4 * rng.normal(size=a.shape).astype(np.float32)
+    norm, pair = code_norm(), NormalizedDifference()
+    assert pair.compute_dtype == "float32"
+    ca, cb = norm(a), norm(b)
+    f = pair([ca, cb])
+    assert f.dtype == tf.float32
+    d = ca.numpy() - cb.numpy()
+    want = (d - d.mean(-1, keepdims=True)) / np.sqrt(d.var(-1, keepdims=True) + 1e-10)
+    np.testing.assert_allclose(f.numpy()[:, 80:], want, rtol=1e-3, atol=1e-3)
     assert not pair.trainable_weights and not norm.trainable_weights
 
 
@@ -471,9 +486,11 @@ _EMULATED_BF16 = pytest.mark.xfail(not runtime.native_bf16()[0], strict=False,
                                    reason="emulated bf16 conv backprop-filter is nondeterministic")
 
 
-@pytest.mark.parametrize("arch", ["combined", pytest.param("separate", marks=_EMULATED_BF16)])
-def test_mixed_bfloat16(bfloat16_policy, arch):
-    m = build_model(small(arch, width_multiplier=0.125), H, W, seed=0)
+@pytest.mark.parametrize("arch, changes", [
+    ("combined", {}), ("combined", {"motion_pair": "normalized_difference"}),
+    pytest.param("separate", {}, marks=_EMULATED_BF16)])
+def test_mixed_bfloat16(bfloat16_policy, arch, changes):
+    m = build_model(small(arch, width_multiplier=0.125, **changes), H, W, seed=0)
     assert m.encoder.strided[0].compute_dtype == "bfloat16"
     x = _frames(2, 2)
     with tf.GradientTape() as tape:

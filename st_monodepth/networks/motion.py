@@ -104,9 +104,14 @@ def code_norm(name: str = "code_norm") -> keras.layers.Layer:
 class NormalizedDifference(keras.layers.Layer):
     """``[code_a [N, D], code_b [N, D]]`` -> ``[N, 3D]``: ``code_a``, ``code_b`` and the
     layer-normalised ``code_a - code_b`` (``model.motion_pair: normalized_difference``; the
-    codes are expected normalised already, by :func:`code_norm`)."""
+    codes are expected normalised already, by :func:`code_norm`), float32.
+
+    float32 whatever the policy: the point of the layer is a difference of nearly equal
+    codes, which bfloat16's 8-bit mantissa would round away (and under mixed_bfloat16 the
+    codes would come in as bfloat16 beside the float32 norm, which tf.concat refuses)."""
 
     def __init__(self, **kwargs):
+        kwargs.setdefault("dtype", "float32")
         super().__init__(**kwargs)
         self.norm = code_norm("difference_norm")
 
