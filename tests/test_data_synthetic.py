@@ -446,8 +446,8 @@ def test_trajectory_stays_on_road():
     assert np.all(np.abs(traj.c0[:, 1] + 1.65) < 0.05)  # camera height above the ground (y down)
 
 
-def _step_lengths(**kw) -> np.ndarray:
-    cfg = syn.resolve_config(syn.SyntheticConfig(frames=150, yaw_rate=0.0, **kw))
+def _step_lengths(yaw_rate: float = 0.0, **kw) -> np.ndarray:
+    cfg = syn.resolve_config(syn.SyntheticConfig(frames=150, yaw_rate=yaw_rate, **kw))
     traj = syn.simulate_trajectory(cfg, cfg.frames, np.random.default_rng(3))
     return np.linalg.norm(np.diff(traj.c0[:, [0, 2]], axis=0), axis=1)
 
@@ -464,9 +464,7 @@ def test_speed_variation_changes_the_speed_on_straight_drives_and_is_off_by_defa
 
 def test_turn_slowdown_sets_the_speed_drop_in_turns():
     def steps(**kw):
-        cfg = syn.resolve_config(syn.SyntheticConfig(frames=150, yaw_rate=0.05, **kw))
-        traj = syn.simulate_trajectory(cfg, cfg.frames, np.random.default_rng(3))
-        return np.linalg.norm(np.diff(traj.c0[:, [0, 2]], axis=0), axis=1)
+        return _step_lengths(yaw_rate=0.05, **kw)
     np.testing.assert_array_equal(steps(), steps(turn_slowdown=0.4))     # the default
     slowed, kept = steps(), steps(turn_slowdown=0.0)
     assert slowed.min() < 0.7 * slowed.max()

@@ -81,9 +81,8 @@ def simulate_trajectory(cfg: SyntheticConfig, n_frames: int, rng: np.random.Gene
     profile peaking at ``cfg.yaw_rate`` rad/frame, the speed drops by up to
     ``cfg.turn_slowdown`` (40 %) in turns (and varies by up to ``cfg.speed_variation`` of
     itself everywhere), and pitch/roll/height oscillate a little (sums of two sines,
-    0.3-2.5 Hz). ``handheld``: a walking camera; the
-    path turns gently (radius >= 10 m) and a panning oscillation supplies the yaw rate, with
-    strong pitch/roll at walking frequencies.
+    0.3-2.5 Hz). ``handheld``: a walking camera; the path turns gently (radius >= 10 m) and a
+    panning oscillation supplies the yaw rate, with strong pitch/roll at walking frequencies.
     """
     fps, v0 = float(cfg.fps), float(cfg.speed)
     handheld = cfg.profile == "handheld"
