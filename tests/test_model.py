@@ -215,38 +215,43 @@ def test_normalized_difference_reads_both_codes_and_their_normalised_difference(
 
     # The layer itself, on two normalised codes that differ by 1e-4 of their size (about
     # where the epsilon, 1e-10 on the variance, starts to matter).
-    rng = np.random.default_rng(0)
-    a = rng.normal(size=(3, 40)).astype(np.float32)
-    b = a + 1e-4 * rng.normal(size=a.shape).astype(np.float32)
+    a, b = _nearly_equal_codes()
     norm, pair = code_norm(), NormalizedDifference()
     ca, cb = norm(a).numpy(), norm(b).numpy()
     f = pair([ca, cb]).numpy()
     np.testing.assert_array_equal(f[:, :40], ca)
     np.testing.assert_array_equal(f[:, 40:80], cb)
-    d = ca - cb
-    want = (d - d.mean(-1, keepdims=True)) / np.sqrt(d.var(-1, keepdims=True)
-                                                      + pair.norm.epsilon)
+    want = _normalized(ca - cb, pair.norm.epsilon)
     np.testing.assert_allclose(f[:, 80:], want, rtol=1e-3, atol=1e-3)
     np.testing.assert_allclose(f[:, 80:].std(-1), 1.0, rtol=1e-2)
     # A code of ~1e-3 (as the cpu preset's bottleneck shrank to) is normalised, not left small.
     np.testing.assert_allclose(norm(1e-3 * a).numpy().std(-1), 1.0, rtol=1e-4)
     assert norm.epsilon == pair.norm.epsilon == 1e-10
+    assert not pair.trainable_weights and not norm.trainable_weights
+
+
+def _nearly_equal_codes():
+    """Two [3, 40] codes that differ by about 1e-4 of their size."""
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(3, 40)).astype(np.float32)
+    return a, a + 1e-4 * rng.normal(size=a.shape).astype(np.float32)
+
+
+def _normalized(d, epsilon):
+    """Layer normalisation without scale or shift, the reference for NormalizedDifference."""
+    return (d - d.mean(-1, keepdims=True)) / np.sqrt(d.var(-1, keepdims=True) + epsilon)
 
 
 def test_normalized_difference_stays_float32_under_mixed_bfloat16(bfloat16_policy):
     """bfloat16 would round a 1e-4 difference of two codes away; the layer keeps float32."""
-    rng = np.random.default_rng(0)
-    a = rng.normal(size=(3, 40)).astype(np.float32)
-    b = a + 1e-4 * rng.normal(size=a.shape).astype(np.float32)
+    a, b = _nearly_equal_codes()
     norm, pair = code_norm(), NormalizedDifference()
     assert pair.compute_dtype == "float32"
     ca, cb = norm(a), norm(b)
     f = pair([ca, cb])
     assert f.dtype == tf.float32
-    d = ca.numpy() - cb.numpy()
-    want = (d - d.mean(-1, keepdims=True)) / np.sqrt(d.var(-1, keepdims=True) + 1e-10)
+    want = _normalized(ca.numpy() - cb.numpy(), 1e-10)
     np.testing.assert_allclose(f.numpy()[:, 80:], want, rtol=1e-3, atol=1e-3)
-    assert not pair.trainable_weights and not norm.trainable_weights
 
 
 def test_fc_activation_is_used_by_every_fc_group():
